@@ -569,12 +569,14 @@ impl Default for CmtParams {
 }
 
 code_enum!(
-    /// Identifies one [`CmtParams`] field in a `PARAM` ground command.
+    /// Identifies one [`CmtParams`] field in a `PARAM` ground command. The names are the `[cmt]` keys of
+    /// the scenario file (`_mrad` keys are milliradians there and in the ground command text); the value in
+    /// a [`GroundCommand`] is always SI (rad, s).
     ParamId, "parameter" {
-        KGain = 0 => "k_gain", LookaheadS = 1 => "lookahead_s", GoalMargin = 2 => "goal_margin_rad",
-        KeepMargin = 3 => "keep_margin_rad", FollowMargin = 4 => "follow_margin_rad",
-        TimedMarginS = 5 => "timed_margin_s", MergeAngle = 6 => "merge_angle_rad",
-        GoalTolerance = 7 => "goal_tolerance_rad", DropTimeoutS = 8 => "drop_timeout_s",
+        KGain = 0 => "k_gain", LookaheadS = 1 => "lookahead_s", GoalMargin = 2 => "goal_margin_mrad",
+        KeepMargin = 3 => "keep_margin_mrad", FollowMargin = 4 => "follow_margin_mrad",
+        TimedMarginS = 5 => "timed_margin_s", MergeAngle = 6 => "merge_angle_mrad",
+        GoalTolerance = 7 => "goal_tolerance_mrad", DropTimeoutS = 8 => "drop_timeout_s",
         RadialGain = 9 => "radial_gain"
     }
 );
