@@ -51,7 +51,9 @@ impl core::fmt::Display for NameError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
             NameError::Empty => write!(f, "name is empty"),
-            NameError::TooLong(n) => write!(f, "name is {n} bytes long, at most {NAME_CAP} allowed"),
+            NameError::TooLong(n) => {
+                write!(f, "name is {n} bytes long, at most {NAME_CAP} allowed")
+            }
             NameError::BadChar(c) => write!(
                 f,
                 "name contains {c:?}; allowed are letters, digits, '_', '-', '.' and ' '"

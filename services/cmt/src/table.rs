@@ -54,13 +54,27 @@ pub enum TableError {
     Duplicate(String),
     NotFound(String),
     BadName(&'static str),
-    UnknownVector { which: &'static str, name: String },
+    UnknownVector {
+        which: &'static str,
+        name: String,
+    },
     HalfAngle(f64),
-    Negative { field: &'static str, value: f64 },
+    Negative {
+        field: &'static str,
+        value: f64,
+    },
     NonFinite(&'static str),
     Code(&'static str, u32),
-    Ellipsoid { set: Controller, what: &'static str, value: f64 },
-    Param { param: &'static str, value: f64, why: &'static str },
+    Ellipsoid {
+        set: Controller,
+        what: &'static str,
+        value: f64,
+    },
+    Param {
+        param: &'static str,
+        value: f64,
+        why: &'static str,
+    },
     EmptyMask,
 }
 
@@ -129,7 +143,10 @@ impl VectorNames for NameLists<'_> {
 }
 
 /// Check one entry against SPEC §3.2's rules (all but uniqueness and capacity).
-pub fn validate_entry(e: &ConstraintEntry, names: &dyn VectorNames) -> Result<Constraint, TableError> {
+pub fn validate_entry(
+    e: &ConstraintEntry,
+    names: &dyn VectorNames,
+) -> Result<Constraint, TableError> {
     if e.name.is_empty() || Name::new(e.name.as_str()).is_err() {
         return Err(TableError::BadName("constraint"));
     }
@@ -175,9 +192,10 @@ pub fn validate_entry(e: &ConstraintEntry, names: &dyn VectorNames) -> Result<Co
             value: e.decay_rate,
         });
     }
-    let ctype =
-        ConstraintType::try_from(e.ctype).map_err(|_| TableError::Code("constraint type", e.ctype))?;
-    let drop_keep = DropKeep::try_from(e.drop_keep).map_err(|_| TableError::Code("drop/keep", e.drop_keep))?;
+    let ctype = ConstraintType::try_from(e.ctype)
+        .map_err(|_| TableError::Code("constraint type", e.ctype))?;
+    let drop_keep =
+        DropKeep::try_from(e.drop_keep).map_err(|_| TableError::Code("drop/keep", e.drop_keep))?;
     if e.sun > 1 {
         return Err(TableError::Code("sun flag", e.sun));
     }
@@ -502,7 +520,15 @@ mod tests {
                     celestial: Name::new("MOON").unwrap(),
                     ..entry("X")
                 },
-                |e| matches!(e, TableError::UnknownVector { which: "inertial", .. }),
+                |e| {
+                    matches!(
+                        e,
+                        TableError::UnknownVector {
+                            which: "inertial",
+                            ..
+                        }
+                    )
+                },
             ),
             (
                 ConstraintEntry {

@@ -131,7 +131,11 @@ pub fn propagate_n(r: &Rot, w: &Vec3, a: &Vec3, dt: f64, steps: usize) -> (Rot, 
         i += 1;
         let wm = w + a * (h * (i as f64 - 0.5));
         // the end rate is formed from the start rate in one step, so it equals `w + a·dt` exactly
-        let we = if i == steps { w + a * dt } else { w + a * (h * i as f64) };
+        let we = if i == steps {
+            w + a * dt
+        } else {
+            w + a * (h * i as f64)
+        };
         let k1 = f(&q, &w0);
         let k2 = f(&(q + k1 * (h * 0.5)), &wm);
         let k3 = f(&(q + k2 * (h * 0.5)), &wm);
@@ -142,6 +146,10 @@ pub fn propagate_n(r: &Rot, w: &Vec3, a: &Vec3, dt: f64, steps: usize) -> (Rot, 
     }
     (UnitQuaternion::new_unchecked(q), w0)
 }
+
+/// Relative amount by which points put "on the surface" are moved inside, so rounding never leaves them
+/// a few ulps outside (1e-12: far below any physical meaning).
+pub const SURFACE_SHAVE: f64 = 1e-12;
 
 /// A S/C-fixed ellipsoid with semi-axes `s` (all > 0): `x` is inside when `Σ (x_i/s_i)² ≤ 1`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -165,12 +173,13 @@ impl Ellipsoid {
         self.norm(x) <= 1.0
     }
 
-    /// Largest magnitude along unit direction `d`: `1 / sqrt(Σ (d_i/s_i)²)`.
+    /// Largest magnitude along unit direction `d`: `1 / sqrt(Σ (d_i/s_i)²)`, shaved by [`SURFACE_SHAVE`]
+    /// so that `d · max_along(d)` is inside despite rounding.
     #[inline]
     pub fn max_along(&self, d: &Vec3) -> f64 {
         let n = self.norm(d);
         if n > 0.0 {
-            1.0 / n
+            (1.0 - SURFACE_SHAVE) / n
         } else {
             0.0
         }
@@ -181,11 +190,11 @@ impl Ellipsoid {
         self.s.x.min(self.s.y).min(self.s.z)
     }
 
-    /// `x` scaled down onto the surface if outside; unchanged inside.
+    /// `x` scaled down onto the surface (shaved by [`SURFACE_SHAVE`]) if outside; unchanged inside.
     pub fn limit(&self, x: &Vec3) -> Vec3 {
         let n = self.norm(x);
         if n > 1.0 {
-            x / n
+            x * ((1.0 - SURFACE_SHAVE) / n)
         } else {
             *x
         }
@@ -328,7 +337,8 @@ mod tests {
         let e = Ellipsoid::new([1.0, 2.0, 3.0]);
         let d = Vec3::new(1.0, 1.0, 1.0).normalize();
         let m = e.max_along(&d);
-        assert!((e.norm(&(d * m)) - 1.0).abs() < 1e-14);
+        assert!((e.norm(&(d * m)) - 1.0).abs() < 1e-11);
+        assert!(e.norm(&(d * m)) <= 1.0);
         assert_eq!(e.min_axis(), 1.0);
     }
 

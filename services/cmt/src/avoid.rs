@@ -1,0 +1,585 @@
+//! Avoidance (SPEC §5): one pure function of an [`AvoidRequest`], run every 2 s in the background.
+//!
+//! Pipeline (SPEC §5.1): a request released at epoch `k` carries CMT's commanded state at `k` and the
+//! acceleration in force until `k + 16`. The result applies over `[k + 16, k + 32)`. So the computation
+//! first predicts CMT's state at the apply time with exactly the 125 ms step detection will use
+//! ([`cmt_math::step_limited`]), then plans from there.
+//!
+//! Safety structure (SPEC §5.3 [design]): a candidate acceleration is accepted only if, propagated over its
+//! whole cycle at 125 ms steps, (a) every sample keeps every hard AVOID cone at least `keep_margin` away,
+//! (b) no timed cone's accumulator exceeds its limit, and (c) at the end of the cycle an escape started
+//! then can still stop outside every hard cone (stopping distance with `α_min`) and leave every timed cone
+//! within its remaining time. Because the start of each cycle was the end of a checked one, an escape is
+//! always still possible when no candidate passes. Candidates are tried in the order Clear, Circulate (at
+//! decreasing speeds, then a pure brake), and Escape is the fallback.
+//!
+//! Avoidance keeps no state of its own: the orientation latches and the DROP/KEEP timer travel in the
+//! request and come back in the result, so a restarted avoidance process continues seamlessly.
+
+use crate::geom::{exit_time, Eval, Geo};
+use cmt_math::{
+    arr, attitude_angle, error_rot, error_vec, exp_rot, propagate_n, quat, rot, step_limited, v3,
+    Ellipsoid, Rot, Vec3,
+};
+use heapless::Vec as HVec;
+use ipc_types::{
+    AvoidRequest, AvoidResult, CmtParams, ConstraintType, Header, Latch, Mode, AVOID_PERIOD_CYCLES,
+    AVOID_PERIOD_S, DETECT_PERIOD_S, MAX_CONSTRAINTS,
+};
+
+/// One AVOID constraint resolved for this computation.
+#[derive(Debug, Clone, Copy)]
+pub struct Active {
+    /// Index in the request's table.
+    pub idx: usize,
+    pub geo: Geo,
+    pub timed: bool,
+    pub max_time: f64,
+    pub decay: f64,
+    pub acm_imminent: bool,
+    pub orientation: i32,
+}
+
+/// Everything fixed for one computation.
+pub struct Ctx {
+    pub active: HVec<Active, MAX_CONSTRAINTS>,
+    pub rate: Ellipsoid,
+    pub accel: Ellipsoid,
+    pub alpha_min: f64,
+    pub p: CmtParams,
+}
+
+/// A CMT state on a predicted path: attitude, rate, time since the request epoch, accumulators.
+#[derive(Debug, Clone, Copy)]
+pub struct PathState {
+    pub r: Rot,
+    pub w: Vec3,
+    pub tau: f64,
+    pub tacc: [f64; MAX_CONSTRAINTS],
+}
+
+impl Ctx {
+    /// Resolve the request: AVOID constraints whose vectors IVP knows. Returns `None` when the request
+    /// is unusable (its limits are not valid ellipsoids).
+    pub fn from_request(req: &AvoidRequest) -> Option<Ctx> {
+        let set = req.limits.active_set();
+        if !set
+            .rate
+            .iter()
+            .chain(set.accel.iter())
+            .all(|x| x.is_finite() && *x > 0.0)
+        {
+            return None;
+        }
+        let rate = Ellipsoid::new(set.rate);
+        let accel = Ellipsoid::new(set.accel);
+        let mut active = HVec::new();
+        let n = (req.n_constraints as usize).min(MAX_CONSTRAINTS);
+        for i in 0..n {
+            let e = &req.constraints[i];
+            if ConstraintType::try_from(e.ctype) != Ok(ConstraintType::Avoid) {
+                continue;
+            }
+            let (Some(c), Some(b)) = (
+                req.vectors.find_inertial(e.celestial.as_str()),
+                req.vectors.find_body(e.body.as_str()),
+            ) else {
+                continue;
+            };
+            let rt = &req.runtime[i];
+            let _ = active.push(Active {
+                idx: i,
+                geo: Geo {
+                    c: v3(&c.dir),
+                    nu: v3(&c.nu),
+                    b: v3(&b.dir),
+                    half_angle: e.half_angle,
+                },
+                timed: e.max_time > 0.0,
+                max_time: e.max_time,
+                decay: e.decay_rate,
+                acm_imminent: rt.imminent != 0,
+                orientation: rt.orientation.signum(),
+            });
+        }
+        Some(Ctx {
+            active,
+            alpha_min: accel.min_axis(),
+            rate,
+            accel,
+            p: req.params,
+        })
+    }
+
+    /// One 125 ms step of the commanded path, with the timed accumulators (SPEC §4.2 rule applied to the
+    /// CMT attitude at the start of the step, as detection does).
+    pub fn step(&self, s: &PathState, a: &Vec3) -> PathState {
+        let mut tacc = s.tacc;
+        for c in &self.active {
+            if c.timed {
+                let th = c.geo.theta(&s.r, s.tau);
+                tacc[c.idx] =
+                    accumulate(tacc[c.idx], th < c.geo.half_angle, c.decay, DETECT_PERIOD_S);
+            }
+        }
+        let (r, w, _, _) = step_limited(&s.r, &s.w, a, DETECT_PERIOD_S, &self.rate, &self.accel);
+        PathState {
+            r,
+            w,
+            tau: s.tau + DETECT_PERIOD_S,
+            tacc,
+        }
+    }
+
+    /// Is the state safe for constraint `c`? `end`: also require that an escape started here still stops
+    /// outside (hard) or leaves in time (timed).
+    fn ok(&self, c: &Active, s: &PathState, end: bool) -> bool {
+        let e = c.geo.eval(&s.r, &s.w, s.tau);
+        let th = c.geo.half_angle;
+        if !c.timed {
+            let lim = th + self.p.keep_margin;
+            e.theta >= lim && (!end || e.theta - e.stopping(self.alpha_min) >= lim)
+        } else {
+            let spare = c.max_time - s.tacc[c.idx];
+            if spare < 0.0 {
+                return false;
+            }
+            if !end {
+                return true;
+            }
+            let t_out = self.exit_time(c, &e);
+            t_out == 0.0 || t_out <= spare - self.p.timed_margin_s
+        }
+    }
+
+    fn exit_time(&self, c: &Active, e: &Eval) -> f64 {
+        exit_time(
+            e.theta,
+            e.closing,
+            c.geo.half_angle,
+            self.alpha_min,
+            self.rate.max_along(&e.lambda),
+        )
+    }
+
+    /// Constraints in imminent violation at a state (the escape test of SPEC §5.3).
+    fn imminent(&self, s: &PathState) -> HVec<usize, MAX_CONSTRAINTS> {
+        let mut out = HVec::new();
+        for (j, c) in self.active.iter().enumerate() {
+            if !self.ok(c, s, true) {
+                let _ = out.push(j);
+            }
+        }
+        out
+    }
+
+    /// Propagate a candidate acceleration over one avoidance cycle and check it (module docs).
+    /// Returns the index (in `active`) of the first constraint that fails.
+    fn check(&self, start: &PathState, a: &Vec3) -> Result<PathState, usize> {
+        let mut s = *start;
+        for k in 0..AVOID_PERIOD_CYCLES {
+            s = self.step(&s, a);
+            let end = k + 1 == AVOID_PERIOD_CYCLES;
+            for (j, c) in self.active.iter().enumerate() {
+                if !self.ok(c, &s, end) {
+                    return Err(j);
+                }
+            }
+        }
+        Ok(s)
+    }
+}
+
+/// The timed accumulator rule: +Δt inside, −RΔt outside, not below 0. (Not clamped at T: an overrun must
+/// show.)
+#[inline]
+pub fn accumulate(t: f64, inside: bool, decay: f64, dt: f64) -> f64 {
+    if inside {
+        t + dt
+    } else {
+        (t - decay * dt).max(0.0)
+    }
+}
+
+/// Result of the goal iteration (SPEC §5.2).
+#[derive(Debug, Clone, Copy)]
+pub struct Goal {
+    pub r: Rot,
+    /// Goal rate, body axes of the goal attitude.
+    pub w: Vec3,
+    pub compliant: bool,
+    pub iterations: usize,
+}
+
+/// SPEC §5.2: start at ACM's attitude; while some considered constraint is violated, rotate the goal about
+/// that constraint's escape axis so its body vector lands `margin` outside the cone, the short way about
+/// +λ unless that pushes an already adjusted body vector back into its cone, then the long way about −λ.
+/// At most as many iterations as constraints considered.
+pub(crate) fn goal_iteration(
+    cons: &[(Geo, bool)],
+    r_acm: &Rot,
+    w_acm: &Vec3,
+    tau: f64,
+    margin: f64,
+) -> Goal {
+    let considered: HVec<&Geo, MAX_CONSTRAINTS> =
+        cons.iter().filter(|(_, on)| *on).map(|(g, _)| g).collect();
+    let mut g = *r_acm;
+    let mut adjusted: HVec<usize, MAX_CONSTRAINTS> = HVec::new();
+    let violated = |g: &Rot, i: usize| -> Option<f64> {
+        let geo = considered[i];
+        let th = geo.theta(g, tau);
+        (th < geo.half_angle + margin * 0.5).then_some(geo.half_angle + margin - th)
+    };
+    let mut iterations = 0;
+    for _ in 0..considered.len() {
+        // the most violated considered constraint
+        let worst = (0..considered.len())
+            .filter_map(|i| violated(&g, i).map(|d| (i, d)))
+            .fold(None, |acc: Option<(usize, f64)>, x| match acc {
+                Some(a) if a.1 >= x.1 => Some(a),
+                _ => Some(x),
+            });
+        let Some((i, _)) = worst else { break };
+        iterations += 1;
+        let geo = considered[i];
+        let e = geo.eval(&g, &Vec3::zeros(), tau);
+        let short = g * exp_rot(&(e.lambda * (geo.half_angle + margin - e.theta)));
+        let long = g * exp_rot(&(-e.lambda * (geo.half_angle + margin + e.theta)));
+        let pushes_back = |cand: &Rot| adjusted.iter().any(|&j| violated(cand, j).is_some());
+        g = if !pushes_back(&short) || pushes_back(&long) {
+            short
+        } else {
+            long
+        };
+        if !adjusted.contains(&i) {
+            let _ = adjusted.push(i);
+        }
+    }
+    let compliant = (0..considered.len()).all(|i| violated(&g, i).is_none());
+    Goal {
+        r: g,
+        w: if adjusted.is_empty() {
+            *w_acm
+        } else {
+            Vec3::zeros()
+        },
+        compliant,
+        iterations,
+    }
+}
+
+/// SPEC §5.6: the acceleration that takes rate `w` to `w_p` in one cycle `dt`, shortened when outside
+/// the ellipsoid by scaling `w_p` (keeping its direction) until the acceleration lands on the surface;
+/// when no such scale exists, the acceleration itself is shortened onto the surface.
+pub fn accel_command(w_p: &Vec3, w: &Vec3, dt: f64, accel: &Ellipsoid) -> Vec3 {
+    let a = (w_p - w) / dt;
+    if accel.contains(&a) {
+        return a;
+    }
+    match accel.max_scale(&(w_p / dt), &(-w / dt), 0.0, 1.0) {
+        Some(s) => accel.limit(&((w_p * s - w) / dt)),
+        None => accel.limit(&a),
+    }
+}
+
+/// The approach law of SPEC §5.5 toward goal `g`: `ω_p = ω_g + K·vec(q_g ⊗ q*)` near the goal; far from
+/// it, the largest rate toward it that can still be braked to a stop at the goal. Limited to the rate
+/// ellipsoid. Returns ω_p and the goal angle.
+pub fn approach_rate(
+    r: &Rot,
+    goal: &Goal,
+    k_gain: f64,
+    rate: &Ellipsoid,
+    accel: &Ellipsoid,
+) -> (Vec3, f64) {
+    let e = error_vec(r, &goal.r);
+    let phi = attitude_angle(r, &goal.r);
+    // goal rate in the current body axes
+    let w_g = error_rot(r, &goal.r).transform_vector(&goal.w);
+    let n = e.norm();
+    let rel = if n > 1e-15 {
+        let d = e / n;
+        let speed = (k_gain * n)
+            .min(rate.max_along(&d))
+            .min((accel.max_along(&d) * phi).sqrt());
+        d * speed
+    } else {
+        Vec3::zeros()
+    };
+    (rate.limit(&(w_g + rel)), phi)
+}
+
+/// Circulation orientation for a constraint: +1 when rotating about `c_b − b` moves the body vector
+/// toward where the goal attitude puts it, else −1.
+fn orientation(geo: &Geo, e: &Eval, r: &Rot, goal: &Rot, tau: f64) -> i32 {
+    let v = e.circulation(&geo.b);
+    let vel_i = r.transform_vector(&v.cross(&geo.b));
+    let b_now = r.transform_vector(&geo.b);
+    let b_goal = goal.transform_vector(&geo.b);
+    let _ = tau;
+    if vel_i.dot(&(b_goal - b_now)) >= 0.0 {
+        1
+    } else {
+        -1
+    }
+}
+
+/// Work area of one computation, for diagnostics and tests.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub mode: Mode,
+    pub accel: Vec3,
+    pub goal: Goal,
+    pub goal_error: f64,
+    /// Predicted CMT state at the apply time.
+    pub start_r: Rot,
+    pub start_w: Vec3,
+}
+
+/// The avoidance computation (SPEC §5): request in, result out. Deterministic, no state, no I/O.
+pub fn avoid(req: &AvoidRequest, seq: u64) -> AvoidResult {
+    let plan = plan(req);
+    let mut out = AvoidResult {
+        header: Header::new(req.header.epoch, seq),
+        request_epoch: req.header.epoch,
+        apply_epoch: req.apply_epoch,
+        ..AvoidResult::default()
+    };
+    let Some((plan, ctx, start)) = plan else {
+        // unusable request: command zero acceleration, flagged by ESCAPE-less CIRCULATE (detection's
+        // fallback logic handles the rest); keep the timer
+        out.mode = Mode::Circulate.code();
+        out.away_s = req.away_s;
+        return out;
+    };
+    out.accel = arr(&plan.accel);
+    out.mode = plan.mode.code();
+    out.goal_q = quat(&plan.goal.r);
+    out.goal_w = arr(&plan.goal.w);
+    out.goal_compliant = plan.goal.compliant as u32;
+    out.goal_error = plan.goal_error;
+    // DROP/KEEP timer (SPEC §5.9): time away from the goal
+    out.away_s = if plan.goal_error > req.params.goal_tolerance {
+        req.away_s + AVOID_PERIOD_S
+    } else {
+        0.0
+    };
+    out.demote = (out.away_s >= req.params.drop_timeout_s) as u32;
+    // orientation latches: latched at a constraint's first imminence (ACM path, or CMT's own state near
+    // the cone), kept until avoidance ends
+    let n = (req.n_constraints as usize).min(MAX_CONSTRAINTS);
+    for i in 0..n {
+        let mut o = req.runtime[i].orientation.signum();
+        if o == 0 {
+            if let Some(c) = ctx.active.iter().find(|c| c.idx == i) {
+                let e = c.geo.eval(&start.r, &start.w, start.tau);
+                let near = e.theta - c.geo.half_angle < near_distance(&ctx, &e, &start.w);
+                if c.acm_imminent || near {
+                    o = orientation(&c.geo, &e, &start.r, &plan.goal.r, start.tau);
+                }
+            }
+        }
+        out.latches[out.n_latches as usize] = Latch {
+            name: req.constraints[i].name,
+            orientation: o,
+            _pad: 0,
+        };
+        out.n_latches += 1;
+    }
+    out
+}
+
+/// How close to a cone edge a constraint starts to shape the path: the stopping distance at the current
+/// closing rate, plus two cycles of travel at the current rate, plus a few follow margins.
+fn near_distance(ctx: &Ctx, e: &Eval, w: &Vec3) -> f64 {
+    e.stopping(ctx.alpha_min) + 2.0 * AVOID_PERIOD_S * w.norm() + 5.0 * ctx.p.follow_margin
+}
+
+/// Plan one cycle; `None` if the request is unusable.
+pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
+    let ctx = Ctx::from_request(req)?;
+    // CMT state at the apply time, predicted with the acceleration in force (SPEC §5.1)
+    let mut tacc = [0.0; MAX_CONSTRAINTS];
+    for (i, t) in tacc.iter_mut().enumerate() {
+        *t = req.runtime[i].tacc_cmt;
+    }
+    let a_now = v3(&req.cmt.a);
+    let mut s = PathState {
+        r: rot(&req.cmt.q),
+        w: v3(&req.cmt.w),
+        tau: 0.0,
+        tacc,
+    };
+    for _ in 0..AVOID_PERIOD_CYCLES {
+        s = ctx.step(&s, &a_now);
+    }
+    let start = s;
+    // goal from ACM's command predicted to the apply time
+    let (r_acm, w_acm) = propagate_n(
+        &rot(&req.acm.q),
+        &v3(&req.acm.w),
+        &v3(&req.acm.a),
+        AVOID_PERIOD_S,
+        8,
+    );
+    let cons: HVec<(Geo, bool), MAX_CONSTRAINTS> = ctx
+        .active
+        .iter()
+        .map(|c| (c.geo, !c.timed || c.acm_imminent))
+        .collect();
+    let goal = goal_iteration(&cons, &r_acm, &w_acm, start.tau, ctx.p.goal_margin);
+    let (w_p, phi) = approach_rate(&start.r, &goal, ctx.p.k_gain, &ctx.rate, &ctx.accel);
+    let dt = AVOID_PERIOD_S;
+
+    let mk = |mode, accel| Plan {
+        mode,
+        accel,
+        goal,
+        goal_error: phi,
+        start_r: start.r,
+        start_w: start.w,
+    };
+
+    let imminent = ctx.imminent(&start);
+    if imminent.is_empty() {
+        // Clear: the approach law, if the direct path to the goal is free of nearby cones and the cycle
+        // checks out
+        let a_clear = accel_command(&w_p, &start.w, dt, &ctx.accel);
+        if arc_free(&ctx, &start, &goal) && ctx.check(&start, &a_clear).is_ok() {
+            return Some((mk(Mode::Clear, a_clear), ctx, start));
+        }
+        // Circulate: follow the flow field at decreasing speeds, then a pure brake
+        let speed = w_p.norm().max(1e-6);
+        let mut last_fail = None;
+        for f in [1.0, 0.5, 0.25, 0.0] {
+            let w_c = flow_rate(&ctx, &start, &goal, speed * f, f > 0.0);
+            let a = accel_command(&w_c, &start.w, dt, &ctx.accel);
+            match ctx.check(&start, &a) {
+                Ok(_) => return Some((mk(Mode::Circulate, a), ctx, start)),
+                Err(j) => last_fail = Some(j),
+            }
+        }
+        let a = escape_accel(&ctx, &start, &last_fail.into_iter().collect::<HVec<_, 1>>());
+        return Some((mk(Mode::Escape, a), ctx, start));
+    }
+    let a = escape_accel(&ctx, &start, &imminent);
+    Some((mk(Mode::Escape, a), ctx, start))
+}
+
+/// Is the eigen-axis arc from the state to the goal free of the cones near the state?
+fn arc_free(ctx: &Ctx, s: &PathState, goal: &Goal) -> bool {
+    let e = error_rot(&s.r, &goal.r);
+    let phi = e.angle();
+    if phi < 1e-9 {
+        return true;
+    }
+    let axis = e.scaled_axis();
+    let n = ((phi / 0.01).ceil() as usize).clamp(4, 64);
+    for c in &ctx.active {
+        if c.timed {
+            continue;
+        }
+        let ev = c.geo.eval(&s.r, &s.w, s.tau);
+        if ev.theta - c.geo.half_angle > near_distance(ctx, &ev, &s.w) {
+            continue;
+        }
+        for k in 1..=n {
+            let r = s.r * exp_rot(&(axis * (k as f64 / n as f64)));
+            if c.geo.theta(&r, s.tau) < c.geo.half_angle + ctx.p.keep_margin {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+/// The flow-field rate of SPEC §5.4: the sum of the nearby constraints' circulation vectors, each signed
+/// by its orientation and weighted by the inverse square of the distance from its cone edge, at `speed`;
+/// plus (design) a radial term that holds the dominant cone at the follow distance, and pushes out of any
+/// cone closer than that. With `tangential == false` only the radial term (a brake toward the edge).
+fn flow_rate(ctx: &Ctx, s: &PathState, goal: &Goal, speed: f64, tangential: bool) -> Vec3 {
+    let mut flow = Vec3::zeros();
+    let mut best: Option<(f64, Eval, usize)> = None;
+    let mut radial = Vec3::zeros();
+    let df = ctx.p.follow_margin;
+    let kr = ctx.p.radial_gain;
+    for (j, c) in ctx.active.iter().enumerate() {
+        let e = c.geo.eval(&s.r, &s.w, s.tau);
+        let d = e.theta - c.geo.half_angle;
+        if c.timed && d < 0.0 {
+            // inside a timed cone by the time rule: it shapes nothing until it must be left
+            continue;
+        }
+        if d > near_distance(ctx, &e, &s.w) && !c.acm_imminent {
+            continue;
+        }
+        let wgt = 1.0 / d.max(1e-4).powi(2);
+        let o = if c.orientation != 0 {
+            c.orientation
+        } else {
+            orientation(&c.geo, &e, &s.r, &goal.r, s.tau)
+        } as f64;
+        flow += e.circulation(&c.geo.b) * (o * wgt);
+        if d < df {
+            radial += e.lambda * (kr * (df - d));
+        }
+        if best.as_ref().is_none_or(|b| wgt > b.0) {
+            best = Some((wgt, e, j));
+        }
+    }
+    let Some((_, e, j)) = best else {
+        // nothing nearby: head for the goal
+        let (w_p, _) = approach_rate(&s.r, goal, ctx.p.k_gain, &ctx.rate, &ctx.accel);
+        return if tangential { w_p } else { Vec3::zeros() };
+    };
+    let c = &ctx.active[j];
+    let d = e.theta - c.geo.half_angle;
+    if d > df {
+        // approach the follow distance no faster than can be braked with half the smallest acceleration
+        let v_in = (ctx.alpha_min * (d - df)).sqrt();
+        radial -= e.lambda * (kr * (d - df)).min(v_in);
+    }
+    let dir = if tangential && flow.norm() > 1e-12 {
+        let f = flow.normalize();
+        f * speed.min(ctx.rate.max_along(&f))
+    } else {
+        Vec3::zeros()
+    };
+    ctx.rate.limit(&(dir + radial))
+}
+
+/// Escape (SPEC §5.3): the largest acceleration on the ellipsoid along the sum of the escape axes of the
+/// imminent constraints, weighted (design) by the inverse square of their distance from the cone edge.
+/// When the axes cancel (a body vector squeezed between cones) the rate is braked instead.
+fn escape_accel(ctx: &Ctx, s: &PathState, which: &[usize]) -> Vec3 {
+    let mut sum = Vec3::zeros();
+    let mut total = 0.0;
+    for &j in which {
+        let Some(c) = ctx.active.get(j) else { continue };
+        let e = c.geo.eval(&s.r, &s.w, s.tau);
+        let d = (e.theta - c.geo.half_angle).max(1e-4);
+        let wgt = 1.0 / (d * d);
+        sum += e.lambda * wgt;
+        total += wgt;
+    }
+    let dir = if total > 0.0 && sum.norm() > 1e-3 * total {
+        sum.normalize()
+    } else if s.w.norm() > 1e-12 {
+        -s.w.normalize()
+    } else {
+        return Vec3::zeros();
+    };
+    dir * ctx.accel.max_along(&dir)
+}
+
+/// Detection's fallback when a result is missing (see `Detection`): escape if CMT's own state is in
+/// imminent violation, otherwise null the rate as fast as the ellipsoid allows.
+pub(crate) fn fallback_accel(ctx: &Ctx, s: &PathState) -> Vec3 {
+    let imminent = ctx.imminent(s);
+    if !imminent.is_empty() {
+        escape_accel(ctx, s, &imminent)
+    } else {
+        ctx.accel.limit(&(-s.w / DETECT_PERIOD_S))
+    }
+}

@@ -1,0 +1,785 @@
+//! Detection (SPEC §4) and the 125 ms side of avoidance (SPEC §5.1, §5.7, §5.8): one step per control
+//! cycle. Owns the constraint table, the limits and the parameters, executes ground commands, and decides
+//! what goes to the controller.
+//!
+//! Order inside a cycle `k` (fixed, so `cmt sim` and `cmt run` agree bit for bit):
+//! 1. ground commands received for this epoch are executed (each replied to);
+//! 2. ACM's command and IVP's vectors for epoch `k` are validated (a missing or invalid one is replaced by
+//!    the last good one extrapolated by one cycle, and flagged);
+//! 3. ACM's command is checked: celestial constraints 4 s ahead, timed accumulators, dynamic limits;
+//! 4. if avoidance is engaged, the avoidance result due at `k` is applied (or the fallback, if it is
+//!    missing); CMT's own state is the previous command propagated by one cycle;
+//! 5. engagement (first imminence) or merge (SPEC §5.8) is decided;
+//! 6. the command is formed; CMT-attitude accumulators and separations are updated;
+//! 7. every 16th cycle while engaged, an avoidance request is released, its result due at `k + 16`.
+
+use crate::avoid::{accumulate, Ctx, PathState};
+use crate::geom::{exit_time, Geo};
+use crate::table::{set_param, validate_ellipsoids, Table, TableError};
+use cmt_math::{
+    arr, attitude_angle, propagate_n, quat, rot, step_limited, v3, Ellipsoid, Rot, Vec3,
+};
+use heapless::Vec as HVec;
+use ipc_types::{
+    cmd_flags, AcmCommand, AttitudeState, AvoidRequest, AvoidResult, CmtCommand, CmtParams,
+    ConstraintRuntime, ConstraintType, Controller, DetectTelemetry, DropKeep, Event, EventKind,
+    GroundCommand, GroundOp, GroundReply, Header, Limits, Mode, Name, ParamId, Severity, Text,
+    VectorSet, AVOID_PERIOD_CYCLES, DETECT_PERIOD_S, MAX_CONSTRAINTS,
+};
+
+/// Tolerance on ellipsoid norms of ACM's command (rounding only).
+const DYN_TOL: f64 = 1e-12;
+/// Most events one cycle can report; more are counted in `events_dropped`.
+pub const MAX_EVENTS_PER_CYCLE: usize = 24;
+/// Most ground commands executed per cycle.
+pub const MAX_GROUND_PER_CYCLE: usize = 8;
+
+/// The commandable configuration.
+#[derive(Debug, Clone)]
+pub struct DetectConfig {
+    pub table: Table,
+    pub limits: Limits,
+    pub params: CmtParams,
+}
+
+/// Inputs of one cycle.
+#[derive(Debug, Clone, Copy)]
+pub struct DetectInput<'a> {
+    pub epoch: u64,
+    pub acm: Option<&'a AcmCommand>,
+    pub vectors: Option<&'a VectorSet>,
+    /// The avoidance result received since the last cycle, if any.
+    pub avoid: Option<&'a AvoidResult>,
+    pub ground: &'a [GroundCommand],
+}
+
+/// Outputs of one cycle.
+#[derive(Debug, Clone)]
+pub struct DetectOutput {
+    pub cmd: CmtCommand,
+    pub telemetry: DetectTelemetry,
+    pub request: Option<AvoidRequest>,
+    pub replies: HVec<GroundReply, MAX_GROUND_PER_CYCLE>,
+    pub events: HVec<Event, MAX_EVENTS_PER_CYCLE>,
+    pub events_dropped: u32,
+}
+
+impl DetectOutput {
+    fn event(&mut self, e: Event) {
+        if self.events.push(e).is_err() {
+            self.events_dropped += 1;
+        }
+    }
+}
+
+/// Detection state.
+#[derive(Debug, Clone)]
+pub struct Detection {
+    pub table: Table,
+    pub limits: Limits,
+    pub params: CmtParams,
+    mode: Mode,
+    engaged: bool,
+    /// Last command sent.
+    out: Option<AttitudeState>,
+    /// CMT state at the next epoch while engaged.
+    next: Option<(Rot, Vec3)>,
+    /// Acceleration commanded by avoidance, in force.
+    a_cmd: Vec3,
+    /// Epoch at which the outstanding avoidance result is due.
+    pending: Option<u64>,
+    /// Applying the missing-result fallback until the next result.
+    fallback: bool,
+    away_s: f64,
+    dyn_reported: bool,
+    last_acm: Option<AcmCommand>,
+    last_vectors: Option<VectorSet>,
+    seq: u64,
+    initial: AttitudeState,
+    /// Avoidance results applied, fallbacks taken.
+    pub results_applied: u64,
+    pub fallbacks: u64,
+}
+
+/// Per-constraint evaluation of one cycle.
+#[derive(Debug, Clone, Copy, Default)]
+struct ConsEval {
+    geo: Option<Geo>,
+    imminent: bool,
+}
+
+impl Detection {
+    /// A detection task with a validated configuration. `initial` is the attitude assumed before the
+    /// first ACM command arrives.
+    pub fn new(cfg: DetectConfig, initial: AttitudeState) -> Result<Detection, TableError> {
+        crate::table::validate_limits(&cfg.limits)?;
+        Ok(Detection {
+            table: cfg.table,
+            limits: cfg.limits,
+            params: cfg.params,
+            mode: Mode::Pass,
+            engaged: false,
+            out: None,
+            next: None,
+            a_cmd: Vec3::zeros(),
+            pending: None,
+            fallback: false,
+            away_s: 0.0,
+            dyn_reported: false,
+            last_acm: None,
+            last_vectors: None,
+            seq: 0,
+            initial,
+            results_applied: 0,
+            fallbacks: 0,
+        })
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn engaged(&self) -> bool {
+        self.engaged
+    }
+
+    fn ellipsoids(&self) -> (Ellipsoid, Ellipsoid) {
+        let s = self.limits.active_set();
+        (Ellipsoid::new(s.rate), Ellipsoid::new(s.accel))
+    }
+
+    /// Execute one ground command; the configuration is unchanged on rejection.
+    pub fn execute(&mut self, cmd: &GroundCommand, vectors: &VectorSet) -> Result<String, String> {
+        let op = GroundOp::try_from(cmd.op).map_err(|e| e.to_string())?;
+        let r: Result<String, TableError> = match op {
+            GroundOp::AddConstraint => self
+                .table
+                .add(&cmd.entry, vectors)
+                .map(|_| format!("added constraint {}", cmd.entry.name)),
+            GroundOp::ModifyConstraint => self
+                .table
+                .modify(cmd.target.as_str(), cmd.mask, &cmd.entry, vectors)
+                .map(|_| format!("modified constraint {}", cmd.target)),
+            GroundOp::RemoveConstraint => self
+                .table
+                .remove(cmd.target.as_str())
+                .map(|c| format!("removed constraint {}", c.name)),
+            GroundOp::SetController => Controller::try_from(cmd.controller)
+                .map_err(|_| TableError::Code("controller", cmd.controller))
+                .map(|c| {
+                    self.limits.active = c.code();
+                    format!("controller {c} active")
+                }),
+            GroundOp::SetEllipsoid => Controller::try_from(cmd.controller)
+                .map_err(|_| TableError::Code("controller", cmd.controller))
+                .and_then(|c| {
+                    validate_ellipsoids(c, &cmd.ellipsoids)?;
+                    *self.limits.set_mut(c) = cmd.ellipsoids;
+                    Ok(format!("{c} ellipsoids set"))
+                }),
+            GroundOp::SetParam => ParamId::try_from(cmd.param)
+                .map_err(|_| TableError::Code("parameter", cmd.param))
+                .and_then(|p| {
+                    set_param(&mut self.params, p, cmd.value)?;
+                    Ok(format!("{p} set"))
+                }),
+        };
+        r.map_err(|e| e.to_string())
+    }
+
+    /// One detection cycle.
+    pub fn step(&mut self, inp: &DetectInput) -> DetectOutput {
+        let k = inp.epoch;
+        let t = k as f64 * DETECT_PERIOD_S;
+        self.seq += 1;
+        let mut o = DetectOutput {
+            cmd: CmtCommand::default(),
+            telemetry: empty_telemetry(),
+            request: None,
+            replies: HVec::new(),
+            events: HVec::new(),
+            events_dropped: 0,
+        };
+        let mut flags = 0u32;
+
+        // 2. inputs (vectors first: ground commands are checked against IVP's names)
+        let vectors = match inp.vectors.map(|v| (v, v.validate(k))) {
+            Some((v, Ok(()))) => {
+                self.last_vectors = Some(*v);
+                *v
+            }
+            other => {
+                flags |= cmd_flags::INPUT_SUBSTITUTED;
+                if let Some((_, Err(e))) = other {
+                    o.event(Event::new(
+                        k,
+                        Severity::WarningLo,
+                        EventKind::MessageRejected,
+                        &format!("IVP vectors rejected: {e}"),
+                    ));
+                }
+                let v = extrapolate_vectors(self.last_vectors.as_ref(), k);
+                self.last_vectors = Some(v);
+                v
+            }
+        };
+
+        // 1. ground commands
+        for g in inp.ground.iter().take(MAX_GROUND_PER_CYCLE) {
+            let res = self.execute(g, &vectors);
+            let (acc, text) = match &res {
+                Ok(s) => (1, s.clone()),
+                Err(s) => (0, s.clone()),
+            };
+            let _ = o.replies.push(GroundReply {
+                seq: g.seq,
+                epoch: k,
+                accepted: acc,
+                _pad: 0,
+                reason: Text::new(&text),
+            });
+            o.event(Event::new(
+                k,
+                if acc == 1 {
+                    Severity::Command
+                } else {
+                    Severity::WarningLo
+                },
+                if acc == 1 {
+                    EventKind::CommandAccepted
+                } else {
+                    EventKind::CommandRejected
+                },
+                &format!("ground command {}: {text}", g.seq),
+            ));
+        }
+
+        let acm = match inp.acm.map(|a| (a, a.validate(k))) {
+            Some((a, Ok(()))) => {
+                self.last_acm = Some(*a);
+                a.state
+            }
+            other => {
+                flags |= cmd_flags::INPUT_SUBSTITUTED;
+                if let Some((_, Err(e))) = other {
+                    o.event(Event::new(
+                        k,
+                        Severity::WarningLo,
+                        EventKind::MessageRejected,
+                        &format!("ACM command rejected: {e}"),
+                    ));
+                }
+                let s = match &self.last_acm {
+                    Some(a) => extrapolate(&a.state, (k.saturating_sub(a.header.epoch)) as f64),
+                    None => self.initial,
+                };
+                s
+            }
+        };
+
+        let (rate_e, accel_e) = self.ellipsoids();
+        let alpha_min = accel_e.min_axis();
+
+        // 3. ACM's command checked
+        let mut evals = [ConsEval::default(); MAX_CONSTRAINTS];
+        let samples = acm_samples(&acm, self.params.lookahead_s);
+        let mut any_imminent = false;
+        let lookahead = self.params.lookahead_s;
+        let timed_margin = self.params.timed_margin_s;
+        for (i, slot) in self.table.slots_mut().iter_mut().enumerate() {
+            let c = slot.c;
+            let (Some(ci), Some(bv)) = (
+                vectors.find_inertial(c.celestial.as_str()),
+                vectors.find_body(c.body.as_str()),
+            ) else {
+                continue;
+            };
+            let geo = Geo {
+                c: v3(&ci.dir),
+                nu: v3(&ci.nu),
+                b: v3(&bv.dir),
+                half_angle: c.half_angle,
+            };
+            evals[i].geo = Some(geo);
+            if c.ctype == ConstraintType::Off {
+                slot.rt.imminent = false;
+                continue;
+            }
+            let (r_l, w_l) = samples[samples.len() - 1];
+            let e_l = geo.eval(&r_l, &w_l, lookahead);
+            let imminent = if !c.is_timed() {
+                let crossed = samples
+                    .iter()
+                    .enumerate()
+                    .any(|(j, (r, _))| geo.theta(r, lookahead * j as f64 / 4.0) < c.half_angle);
+                crossed || e_l.theta < c.half_angle + e_l.stopping(alpha_min)
+            } else {
+                slot.rt.tacc_pred = accumulate(
+                    slot.rt.tacc_pred,
+                    e_l.theta < c.half_angle,
+                    c.decay_rate,
+                    DETECT_PERIOD_S,
+                )
+                .min(c.max_time);
+                let t_out = exit_time(
+                    e_l.theta,
+                    e_l.closing,
+                    c.half_angle,
+                    alpha_min,
+                    rate_e.max_along(&e_l.lambda),
+                );
+                t_out > 0.0 && t_out > c.max_time - slot.rt.tacc_pred - timed_margin
+            };
+            if imminent && !slot.rt.imminent {
+                let (sev, kind) = if c.ctype == ConstraintType::Avoid {
+                    (Severity::WarningLo, EventKind::Imminent)
+                } else {
+                    (Severity::WarningLo, EventKind::DetectViolation)
+                };
+                o.event(
+                    Event::new(
+                        k,
+                        sev,
+                        kind,
+                        &format!(
+                            "{} {}: ACM's path within {:.4} rad of the cone in {lookahead} s",
+                            c.ctype,
+                            c.name,
+                            e_l.theta - c.half_angle
+                        ),
+                    )
+                    .with_names([&c.name]),
+                );
+            }
+            slot.rt.imminent = imminent;
+            evals[i].imminent = imminent;
+            if imminent && c.ctype == ConstraintType::Avoid {
+                any_imminent = true;
+            }
+        }
+        let next_rate = v3(&acm.w) + v3(&acm.a) * DETECT_PERIOD_S;
+        let dynamic = accel_e.norm(&v3(&acm.a)) > 1.0 + DYN_TOL
+            || rate_e.norm(&v3(&acm.w)) > 1.0 + DYN_TOL
+            || rate_e.norm(&next_rate) > 1.0 + DYN_TOL;
+        if dynamic && !self.dyn_reported {
+            o.event(Event::new(
+                k,
+                Severity::WarningLo,
+                EventKind::Imminent,
+                "dynamic: ACM's rate or acceleration outside the active ellipsoids",
+            ));
+        }
+        self.dyn_reported = dynamic;
+        let acm_bad = any_imminent || dynamic;
+
+        // 4./5. CMT's own state, engagement, result, merge
+        let prev_mode = self.mode;
+        let mut state: Option<(Rot, Vec3)> = None;
+        if self.engaged {
+            state = self.next;
+            if self.pending == Some(k) {
+                self.pending = None;
+                match inp.avoid.map(|r| (r, r.validate(k))) {
+                    Some((r, Ok(()))) => self.apply_result(r, k, &mut o),
+                    other => {
+                        let why = match other {
+                            Some((_, Err(e))) => format!("avoidance result rejected: {e}"),
+                            _ => "avoidance result missing at its apply epoch".to_string(),
+                        };
+                        o.event(Event::new(
+                            k,
+                            Severity::WarningHi,
+                            EventKind::DeadlineMiss,
+                            &why,
+                        ));
+                        self.fallback = true;
+                        self.fallbacks += 1;
+                    }
+                }
+            } else if let Some(r) = inp.avoid {
+                o.event(Event::new(
+                    k,
+                    Severity::WarningLo,
+                    EventKind::MessageRejected,
+                    &format!(
+                        "avoidance result for epoch {} discarded (none due now)",
+                        r.apply_epoch
+                    ),
+                ));
+            }
+        } else if acm_bad {
+            // engage: CMT continues from its last command, propagated one cycle, with zero acceleration
+            // until the first avoidance result (SPEC §5.1)
+            let s0 = match &self.out {
+                Some(p) => {
+                    let (r, w, _, _) = step_limited(
+                        &rot(&p.q),
+                        &v3(&p.w),
+                        &v3(&p.a),
+                        DETECT_PERIOD_S,
+                        &rate_e,
+                        &accel_e,
+                    );
+                    (r, w)
+                }
+                None => (rot(&acm.q), rate_e.limit(&v3(&acm.w))),
+            };
+            state = Some(s0);
+            self.engaged = true;
+            self.a_cmd = Vec3::zeros();
+            self.fallback = false;
+            self.pending = None;
+            self.away_s = 0.0;
+            self.mode = if any_imminent {
+                Mode::Escape
+            } else {
+                Mode::Clear
+            };
+            let names: HVec<Name, MAX_CONSTRAINTS> = self
+                .table
+                .slots()
+                .iter()
+                .filter(|s| s.rt.imminent && s.c.ctype == ConstraintType::Avoid)
+                .map(|s| s.c.name)
+                .collect();
+            o.event(
+                Event::new(
+                    k,
+                    Severity::WarningHi,
+                    EventKind::Engaged,
+                    if dynamic && !any_imminent {
+                        "avoidance engaged: ACM command not realizable"
+                    } else {
+                        "avoidance engaged: imminent violation of an AVOID constraint"
+                    },
+                )
+                .with_names(names.iter()),
+            );
+        }
+
+        if self.engaged && self.fallback {
+            self.a_cmd = self.fallback_accel(
+                state.unwrap_or((rot(&acm.q), v3(&acm.w))),
+                &acm,
+                &vectors,
+                k,
+            );
+            flags |= cmd_flags::AVOID_FALLBACK;
+        }
+
+        // merge (SPEC §5.8)
+        if self.engaged && !acm_bad {
+            if let Some((r, w)) = state {
+                let close_att = attitude_angle(&r, &rot(&acm.q)) <= self.params.merge_angle;
+                let close_rate = (v3(&acm.w) - w).norm() <= alpha_min * DETECT_PERIOD_S;
+                if close_att && close_rate {
+                    self.disengage();
+                    flags |= cmd_flags::MERGED;
+                    o.event(Event::new(
+                        k,
+                        Severity::ActivityHi,
+                        EventKind::Rejoined,
+                        "CMT rejoined ACM's command",
+                    ));
+                }
+            }
+        }
+
+        // 6. the command
+        let out = if self.engaged {
+            let (r, w) = state.unwrap_or((rot(&acm.q), rate_e.limit(&v3(&acm.w))));
+            let (r2, w2, a_eff, clipped) =
+                step_limited(&r, &w, &self.a_cmd, DETECT_PERIOD_S, &rate_e, &accel_e);
+            self.next = Some((r2, w2));
+            if clipped {
+                flags |= cmd_flags::RATE_CLIPPED;
+            }
+            flags |= cmd_flags::ENGAGED;
+            AttitudeState {
+                q: quat(&r),
+                w: arr(&w),
+                a: arr(&a_eff),
+            }
+        } else {
+            self.mode = Mode::Pass;
+            self.next = None;
+            acm
+        };
+        if self.mode != prev_mode {
+            o.event(Event::new(
+                k,
+                Severity::ActivityHi,
+                EventKind::ModeChange,
+                &format!("mode {prev_mode} -> {}", self.mode),
+            ));
+        }
+
+        // CMT-attitude accumulators and separations
+        let r_out = rot(&out.q);
+        let n = self.table.len();
+        let mut tel = empty_telemetry();
+        for (i, slot) in self.table.slots_mut().iter_mut().enumerate() {
+            tel.names[i] = slot.c.name;
+            let Some(geo) = evals[i].geo else {
+                tel.sep[i] = f64::NAN;
+                tel.tacc[i] = slot.rt.tacc_cmt;
+                continue;
+            };
+            let th = geo.theta(&r_out, 0.0);
+            tel.sep[i] = th;
+            let inside = th < slot.c.half_angle;
+            if slot.c.is_timed() {
+                slot.rt.tacc_cmt =
+                    accumulate(slot.rt.tacc_cmt, inside, slot.c.decay_rate, DETECT_PERIOD_S);
+                if inside != slot.rt.inside && slot.c.ctype != ConstraintType::Off {
+                    o.event(
+                        Event::new(
+                            k,
+                            Severity::ActivityLo,
+                            if inside {
+                                EventKind::TimedEntry
+                            } else {
+                                EventKind::TimedExit
+                            },
+                            &format!(
+                                "{} timed cone {}: accumulator {:.3} s of {} s",
+                                if inside { "entered" } else { "left" },
+                                slot.c.name,
+                                slot.rt.tacc_cmt,
+                                slot.c.max_time
+                            ),
+                        )
+                        .with_names([&slot.c.name]),
+                    );
+                }
+            }
+            slot.rt.inside = inside;
+            tel.tacc[i] = slot.rt.tacc_cmt;
+            if evals[i].imminent {
+                tel.imminent_mask |= 1 << i;
+            }
+        }
+        tel.n_constraints = n as u32;
+
+        // 7. avoidance release
+        if self.engaged && k % AVOID_PERIOD_CYCLES == 0 {
+            o.request = Some(self.request(k, &out, &acm, &vectors, dynamic));
+            self.pending = Some(k + AVOID_PERIOD_CYCLES);
+        }
+
+        o.cmd = CmtCommand {
+            header: Header::new(k, self.seq),
+            state: out,
+            mode: self.mode.code(),
+            flags,
+        };
+        tel.header = Header::new(k, self.seq);
+        tel.cmd = o.cmd;
+        tel.acm = acm;
+        tel.controller = self.limits.active;
+        tel.dynamic_violation = dynamic as u32;
+        tel.rate_ratio = rate_e.norm(&v3(&out.w));
+        tel.accel_ratio = accel_e.norm(&v3(&out.a));
+        o.telemetry = tel;
+        self.out = Some(out);
+        let _ = t;
+        o
+    }
+
+    fn disengage(&mut self) {
+        self.engaged = false;
+        self.pending = None;
+        self.fallback = false;
+        self.a_cmd = Vec3::zeros();
+        self.away_s = 0.0;
+        for s in self.table.slots_mut() {
+            s.rt.orientation = 0;
+        }
+    }
+
+    fn apply_result(&mut self, r: &AvoidResult, k: u64, o: &mut DetectOutput) {
+        self.fallback = false;
+        self.results_applied += 1;
+        self.a_cmd = v3(&r.accel);
+        // the result's mode is valid (checked by validate); PASS is not a mode avoidance can choose
+        self.mode = match Mode::try_from(r.mode) {
+            Ok(Mode::Pass) | Err(_) => Mode::Escape,
+            Ok(m) => m,
+        };
+        for l in &r.latches[..(r.n_latches as usize).min(MAX_CONSTRAINTS)] {
+            if let Some(i) = self.table.find(l.name.as_str()) {
+                let s = &mut self.table.slots_mut()[i];
+                if s.rt.orientation == 0 {
+                    s.rt.orientation = l.orientation.signum();
+                }
+            }
+        }
+        self.away_s = r.away_s;
+        if r.goal_compliant == 0 {
+            o.event(Event::new(
+                k,
+                Severity::WarningLo,
+                EventKind::GoalNotCompliant,
+                "goal iteration ended with a non-compliant goal",
+            ));
+        }
+        if r.demote != 0 {
+            self.demote(k, o);
+        }
+    }
+
+    /// SPEC §5.9: demote to DETECT every AVOID constraint whose celestial vector is not the Sun, and every
+    /// Sun constraint marked DROP.
+    fn demote(&mut self, k: u64, o: &mut DetectOutput) {
+        let mut names: HVec<Name, MAX_CONSTRAINTS> = HVec::new();
+        for i in 0..self.table.len() {
+            let c = self.table.slots()[i].c;
+            if c.ctype == ConstraintType::Avoid && (!c.sun || c.drop_keep == DropKeep::Drop) {
+                self.table.set_type(i, ConstraintType::Detect);
+                let _ = names.push(c.name);
+            }
+        }
+        self.away_s = 0.0;
+        if !names.is_empty() {
+            o.event(
+                Event::new(
+                    k,
+                    Severity::WarningHi,
+                    EventKind::Demotion,
+                    "goal not reached within the DROP/KEEP timeout: constraints demoted to DETECT",
+                )
+                .with_names(names.iter()),
+            );
+        }
+    }
+
+    fn request(
+        &self,
+        k: u64,
+        out: &AttitudeState,
+        acm: &AttitudeState,
+        vectors: &VectorSet,
+        dynamic: bool,
+    ) -> AvoidRequest {
+        let mut req = AvoidRequest {
+            header: Header::new(k, self.seq),
+            apply_epoch: k + AVOID_PERIOD_CYCLES,
+            cmt: AttitudeState {
+                q: out.q,
+                w: out.w,
+                a: arr(&self.a_cmd),
+            },
+            acm: *acm,
+            vectors: *vectors,
+            n_constraints: self.table.len() as u32,
+            _pad: 0,
+            constraints: [Default::default(); MAX_CONSTRAINTS],
+            runtime: [ConstraintRuntime::default(); MAX_CONSTRAINTS],
+            limits: self.limits,
+            params: self.params,
+            away_s: self.away_s,
+            dynamic_violation: dynamic as u32,
+            _pad2: 0,
+        };
+        for (i, s) in self.table.slots().iter().enumerate() {
+            req.constraints[i] = s.c.to_entry();
+            req.runtime[i] = ConstraintRuntime {
+                tacc_cmt: s.rt.tacc_cmt,
+                tacc_pred: s.rt.tacc_pred,
+                imminent: s.rt.imminent as u32,
+                orientation: s.rt.orientation,
+            };
+        }
+        req
+    }
+
+    /// The safe response when avoidance's result is late or invalid while engaged (issue: deadline
+    /// policy): escape if a cone is imminent for CMT's own state, otherwise null the rate and hold.
+    /// Re-evaluated every cycle until a valid result arrives.
+    fn fallback_accel(
+        &self,
+        (r, w): (Rot, Vec3),
+        acm: &AttitudeState,
+        vectors: &VectorSet,
+        k: u64,
+    ) -> Vec3 {
+        let out = AttitudeState {
+            q: quat(&r),
+            w: arr(&w),
+            a: arr(&self.a_cmd),
+        };
+        let req = self.request(k, &out, acm, vectors, false);
+        let Some(ctx) = Ctx::from_request(&req) else {
+            return Vec3::zeros();
+        };
+        let s = PathState {
+            r,
+            w,
+            tau: 0.0,
+            tacc: req.runtime.map(|x| x.tacc_cmt),
+        };
+        crate::avoid::fallback_accel(&ctx, &s)
+    }
+}
+
+/// ACM's path sampled at 0, L/4, …, L with its constant acceleration (SPEC §4.1).
+fn acm_samples(acm: &AttitudeState, lookahead: f64) -> [(Rot, Vec3); 5] {
+    let mut r = rot(&acm.q);
+    let mut w = v3(&acm.w);
+    let a = v3(&acm.a);
+    let mut out = [(r, w); 5];
+    for s in out.iter_mut().skip(1) {
+        let (r2, w2) = propagate_n(&r, &w, &a, lookahead / 4.0, 2);
+        r = r2;
+        w = w2;
+        *s = (r, w);
+    }
+    out
+}
+
+/// A state extrapolated by `cycles` detection cycles with its own acceleration.
+fn extrapolate(s: &AttitudeState, cycles: f64) -> AttitudeState {
+    let dt = cycles * DETECT_PERIOD_S;
+    let (r, w) = propagate_n(&rot(&s.q), &v3(&s.w), &v3(&s.a), dt, 2);
+    AttitudeState {
+        q: quat(&r),
+        w: arr(&w),
+        a: s.a,
+    }
+}
+
+/// The last good vector set, each inertial vector rotated by its rate to epoch `k`.
+fn extrapolate_vectors(last: Option<&VectorSet>, k: u64) -> VectorSet {
+    let Some(v) = last else {
+        return VectorSet {
+            header: Header::new(k, 0),
+            ..VectorSet::default()
+        };
+    };
+    let mut out = *v;
+    let dt = (k as f64 - v.header.epoch as f64) * DETECT_PERIOD_S;
+    let n = out.n_inertial as usize;
+    for iv in out.inertial.iter_mut().take(n) {
+        let d = cmt_math::rotate_by_rate(&v3(&iv.dir), &v3(&iv.nu), dt).normalize();
+        iv.dir = arr(&d);
+    }
+    out.header = Header::new(k, v.header.seq);
+    out
+}
+
+fn empty_telemetry() -> DetectTelemetry {
+    DetectTelemetry {
+        header: Header::default(),
+        cmd: CmtCommand::default(),
+        acm: AttitudeState::default(),
+        n_constraints: 0,
+        imminent_mask: 0,
+        names: [Name::EMPTY; MAX_CONSTRAINTS],
+        sep: [0.0; MAX_CONSTRAINTS],
+        tacc: [0.0; MAX_CONSTRAINTS],
+        controller: 0,
+        dynamic_violation: 0,
+        rate_ratio: 0.0,
+        accel_ratio: 0.0,
+    }
+}
