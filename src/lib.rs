@@ -1,1 +1,6 @@
-//! cmt
+//! cmt: the Constraint Monitor testbed (scenario files, ground command syntax, the `cmt` CLI).
+
+pub mod ground;
+pub mod record;
+pub mod scenario;
+pub mod sim;

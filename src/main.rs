@@ -1,1 +1,146 @@
-fn main() {}
+//! `cmt`: the Constraint Monitor testbed command line (INTERFACES.md).
+//!
+//! Exit status: 0 success; 1 a run finished but violated a SPEC §8 property; 2 bad input (scenario,
+//! ground command, command line); other non-zero for internal failure.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use cmt::scenario::Scenario;
+
+/// Exit status for bad input (INTERFACES.md).
+const EXIT_BAD_INPUT: u8 = 2;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "cmt",
+    version,
+    about = "Cassini attitude Constraint Monitor testbed"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the whole chain in one process, lock-step and deterministic; write DIR.
+    Sim {
+        /// The scenario file (TOML).
+        scenario: PathBuf,
+        /// Run directory to write (created if needed).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Parse and check a scenario file; exit 0, or 2 with an error naming file, line and key.
+    Validate {
+        /// The scenario file (TOML).
+        scenario: PathBuf,
+    },
+}
+
+/// What a subcommand ends with.
+enum Outcome {
+    Ok,
+    /// The run finished but a SPEC §8 property was violated.
+    PropertyViolated(String),
+    /// Something failed that is not the input's fault.
+    Internal(String),
+    /// Bad input: the message says what and where.
+    BadInput(String),
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // help and version go to stdout and succeed; usage errors are bad input
+            let _ = e.print();
+            return if e.use_stderr() {
+                ExitCode::from(EXIT_BAD_INPUT)
+            } else {
+                ExitCode::SUCCESS
+            };
+        }
+    };
+    let outcome = match cli.command {
+        Command::Validate { scenario } => validate(&scenario),
+        Command::Sim { scenario, out } => sim(&scenario, &out),
+    };
+    match outcome {
+        Outcome::Ok => ExitCode::SUCCESS,
+        Outcome::PropertyViolated(msg) => {
+            eprintln!("{msg}");
+            ExitCode::from(1)
+        }
+        Outcome::Internal(msg) => {
+            eprintln!("{msg}");
+            ExitCode::from(3)
+        }
+        Outcome::BadInput(msg) => {
+            eprintln!("{msg}");
+            ExitCode::from(EXIT_BAD_INPUT)
+        }
+    }
+}
+
+fn load(path: &Path) -> Result<Scenario, Outcome> {
+    Scenario::load(path).map_err(|e| Outcome::BadInput(format!("error: {e}")))
+}
+
+fn validate(path: &Path) -> Outcome {
+    let s = match load(path) {
+        Ok(s) => s,
+        Err(o) => return o,
+    };
+    let controller = ipc_types::Controller::try_from(s.limits.active)
+        .map(|c| c.as_str())
+        .unwrap_or("?");
+    println!("{}: scenario {:?} is valid", path.display(), s.name);
+    println!("  duration          {} s", s.duration_s);
+    println!("  controller        {controller}");
+    println!(
+        "  vectors           {} inertial, {} body",
+        s.inertial.len(),
+        s.body.len()
+    );
+    println!("  constraints       {}", s.constraints.len());
+    println!("  segments          {}", s.segments.len());
+    println!("  ground commands   {}", s.ground.len());
+    println!(
+        "  plant             {}",
+        match &s.plant {
+            Some(p) if p.enabled => "enabled",
+            Some(_) => "disabled",
+            None => "none",
+        }
+    );
+    Outcome::Ok
+}
+
+fn sim(path: &Path, out: &Path) -> Outcome {
+    let sc = match Scenario::load(path) {
+        Ok(s) => s,
+        Err(e) => return Outcome::BadInput(e.to_string()),
+    };
+    match cmt::sim::simulate(&sc, out) {
+        Ok(o) if o.properties_ok => {
+            println!(
+                "{}: {} cycles, properties ok; run directory {}",
+                sc.name,
+                o.cycles,
+                out.display()
+            );
+            Outcome::Ok
+        }
+        Ok(o) => Outcome::PropertyViolated(format!(
+            "{}: {} cycles; a SPEC section 8 property was violated (see {}/summary.json)",
+            sc.name,
+            o.cycles,
+            out.display()
+        )),
+        Err(cmt::sim::SimError::Input(m)) => Outcome::BadInput(m),
+        Err(e) => Outcome::Internal(e.to_string()),
+    }
+}

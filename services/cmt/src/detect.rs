@@ -269,11 +269,10 @@ impl Detection {
                         &format!("ACM command rejected: {e}"),
                     ));
                 }
-                let s = match &self.last_acm {
+                match &self.last_acm {
                     Some(a) => extrapolate(&a.state, (k.saturating_sub(a.header.epoch)) as f64),
                     None => self.initial,
-                };
-                s
+                }
             }
         };
 
@@ -286,6 +285,7 @@ impl Detection {
         let mut any_imminent = false;
         let lookahead = self.params.lookahead_s;
         let timed_margin = self.params.timed_margin_s;
+        let keep_follow = self.params.keep_margin + self.params.follow_margin;
         for (i, slot) in self.table.slots_mut().iter_mut().enumerate() {
             let c = slot.c;
             let (Some(ci), Some(bv)) = (
@@ -312,7 +312,10 @@ impl Detection {
                     .iter()
                     .enumerate()
                     .any(|(j, (r, _))| geo.theta(r, lookahead * j as f64 / 4.0) < c.half_angle);
-                crossed || e_l.theta < c.half_angle + e_l.stopping(alpha_min)
+                // [design] margin: the cone edge kept by avoidance, the follow distance, and one cycle
+                // of closing (imminence is only seen at 125 ms granularity)
+                let margin = keep_follow + e_l.closing.max(0.0) * DETECT_PERIOD_S;
+                crossed || e_l.theta < c.half_angle + e_l.stopping(alpha_min) + margin
             } else {
                 slot.rt.tacc_pred = accumulate(
                     slot.rt.tacc_pred,
@@ -325,7 +328,7 @@ impl Detection {
                     e_l.theta,
                     e_l.closing,
                     c.half_angle,
-                    alpha_min,
+                    e_l.effective_decel(alpha_min),
                     rate_e.max_along(&e_l.lambda),
                 );
                 t_out > 0.0 && t_out > c.max_time - slot.rt.tacc_pred - timed_margin
@@ -562,7 +565,7 @@ impl Detection {
         tel.n_constraints = n as u32;
 
         // 7. avoidance release
-        if self.engaged && k % AVOID_PERIOD_CYCLES == 0 {
+        if self.engaged && k.is_multiple_of(AVOID_PERIOD_CYCLES) {
             o.request = Some(self.request(k, &out, &acm, &vectors, dynamic));
             self.pending = Some(k + AVOID_PERIOD_CYCLES);
         }

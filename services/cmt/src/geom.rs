@@ -30,10 +30,12 @@ impl Geo {
         let nu_b = to_body(r, &self.nu);
         let theta = angle_between(&c_b, &self.b);
         let lambda = escape_axis(&c_b, &self.b);
+        let rel = nu_b - w;
         Eval {
             theta,
             lambda,
-            closing: (nu_b - w).dot(&lambda),
+            closing: rel.dot(&lambda),
+            tangential: rel.cross(&c_b).dot(&lambda),
             c_b,
         }
     }
@@ -54,15 +56,30 @@ pub struct Eval {
     pub lambda: Vec3,
     /// Closing rate ω_c = (ν − ω)·λ, rad/s; > 0 closing.
     pub closing: f64,
+    /// Speed of the celestial vector around the body vector (along λ, preserving θ to first order),
+    /// rad/s.
+    pub tangential: f64,
     /// Celestial vector in body axes.
     pub c_b: Vec3,
 }
 
 impl Eval {
-    /// Stopping distance δ = ½ ω_c² / α for a closing rate, else 0.
+    /// Stopping distance δ = ½ ω_c² / α for a closing rate, else 0 (SPEC §4.1), with α made
+    /// conservative by [`effective_decel`].
     #[inline]
     pub fn stopping(&self, alpha: f64) -> f64 {
-        stopping_distance(self.closing, alpha)
+        stopping_distance(self.closing, self.effective_decel(alpha))
+    }
+
+    /// The deceleration the separation really sees when `alpha` is applied along λ ([design]): motion
+    /// around the body vector at speed `v_t` curves the separation by `θ̈ = cot θ · v_t²`, which works
+    /// against the escape for cones wider than 90° (cot θ < 0). A further [`DECEL_SAFETY`] factor covers
+    /// the escape axis turning while the body-fixed acceleration is held over a cycle.
+    #[inline]
+    pub fn effective_decel(&self, alpha: f64) -> f64 {
+        let curv =
+            (self.theta.cos() / self.theta.sin().max(1e-6)).min(0.0) * self.tangential.powi(2);
+        ((alpha + curv) * DECEL_SAFETY).max(alpha * 0.05)
     }
 
     /// Circulation vector `c_b − b` normalised (SPEC §5.4): rotating about it keeps θ to first order.
@@ -76,6 +93,9 @@ impl Eval {
         }
     }
 }
+
+/// Fraction of the nominal escape deceleration counted on in stopping distances and exit times.
+pub const DECEL_SAFETY: f64 = 0.97;
 
 /// δ = ½ ω_c² / α for ω_c > 0, else 0.
 #[inline]

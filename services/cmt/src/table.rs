@@ -257,7 +257,7 @@ pub fn set_param(p: &mut CmtParams, id: ParamId, v: f64) -> Result<(), TableErro
             q.k_gain = v
         }
         ParamId::LookaheadS => {
-            if !(v >= 2.0 * ipc_types::AVOID_PERIOD_S && v <= 60.0) {
+            if !(2.0 * ipc_types::AVOID_PERIOD_S..=60.0).contains(&v) {
                 return bad("must be between two avoidance cycles (4 s) and 60 s");
             }
             q.lookahead_s = v
@@ -269,7 +269,7 @@ pub fn set_param(p: &mut CmtParams, id: ParamId, v: f64) -> Result<(), TableErro
             q.goal_margin = v
         }
         ParamId::KeepMargin => {
-            if !(v >= 0.0 && v < 0.1) {
+            if !(0.0..0.1).contains(&v) {
                 return bad("must be in [0, 0.1) rad");
             }
             q.keep_margin = v
@@ -281,7 +281,7 @@ pub fn set_param(p: &mut CmtParams, id: ParamId, v: f64) -> Result<(), TableErro
             q.follow_margin = v
         }
         ParamId::TimedMarginS => {
-            if !(v >= 0.0 && v < 3600.0) {
+            if !(0.0..3600.0).contains(&v) {
                 return bad("must be in [0, 3600) s");
             }
             q.timed_margin_s = v
@@ -299,7 +299,7 @@ pub fn set_param(p: &mut CmtParams, id: ParamId, v: f64) -> Result<(), TableErro
             q.goal_tolerance = v
         }
         ParamId::DropTimeoutS => {
-            if !(v > 0.0) {
+            if v <= 0.0 {
                 return bad("must be > 0 s");
             }
             q.drop_timeout_s = v
