@@ -131,25 +131,76 @@ impl Ctx {
         }
     }
 
-    /// Is the state safe for constraint `c`? `end`: also require that an escape started here still stops
-    /// outside (hard) or leaves in time (timed).
+    /// Is the state safe for constraint `c`? Hard cones: at least `keep_margin` outside (the stopping
+    /// requirement is judged jointly for all cones by [`Ctx::escape_plan`]). Timed cones: the accumulator
+    /// within its limit and, at `end`, an escape started here leaves in the time that remains.
     fn ok(&self, c: &Active, s: &PathState, end: bool) -> bool {
-        let e = c.geo.eval(&s.r, &s.w, s.tau);
-        let th = c.geo.half_angle;
         if !c.timed {
-            let lim = th + self.p.keep_margin;
-            e.theta >= lim && (!end || e.theta - e.stopping(self.alpha_min) >= lim)
-        } else {
-            let spare = c.max_time - s.tacc[c.idx];
-            if spare < 0.0 {
-                return false;
-            }
-            if !end {
-                return true;
-            }
-            let t_out = self.exit_time(c, &e);
-            t_out == 0.0 || t_out <= spare - self.p.timed_margin_s
+            return c.geo.theta(&s.r, s.tau) >= c.geo.half_angle + self.p.keep_margin;
         }
+        let spare = c.max_time - s.tacc[c.idx];
+        if spare < 0.0 {
+            return false;
+        }
+        if !end {
+            return true;
+        }
+        let e = c.geo.eval(&s.r, &s.w, s.tau);
+        let t_out = self.exit_time(c, &e);
+        t_out == 0.0 || t_out <= spare - self.p.timed_margin_s
+    }
+
+    /// The escape that would be commanded from state `s`, judged jointly over the hard cones near it
+    /// ([design]): two candidate directions — the sum of the near cones' escape axes weighted by the inverse
+    /// square of their distance from the edge (SPEC §5.3), and a pure brake against the current rate (what
+    /// works when a body vector is squeezed between cones whose axes oppose each other) — each at the
+    /// largest acceleration on the ellipsoid. For each, every near cone's stopping distance is computed
+    /// with the deceleration that candidate really gives along that cone's escape axis; the candidate with
+    /// the largest worst-case slack (distance left beyond the stopping point) is chosen.
+    /// Returns the acceleration and its worst slack, rad (`+∞` when no hard cone is near).
+    pub fn escape_plan(&self, s: &PathState, extra: &[usize]) -> (Vec3, f64) {
+        let mut near: HVec<(Eval, f64, bool), MAX_CONSTRAINTS> = HVec::new();
+        let mut sum = Vec3::zeros();
+        let mut total = 0.0;
+        for (j, c) in self.active.iter().enumerate() {
+            let e = c.geo.eval(&s.r, &s.w, s.tau);
+            let d = e.theta - c.geo.half_angle;
+            let forced = extra.contains(&j);
+            if !forced && (c.timed || d > near_distance(self, &e, &s.w)) {
+                continue;
+            }
+            let wgt = 1.0 / d.max(1e-4).powi(2);
+            sum += e.lambda * wgt;
+            total += wgt;
+            let _ = near.push((e, d, !c.timed));
+        }
+        if near.is_empty() {
+            return (Vec3::zeros(), f64::INFINITY);
+        }
+        let mut cands: HVec<Vec3, 2> = HVec::new();
+        if total > 0.0 && sum.norm() > 1e-9 * total {
+            let d = sum.normalize();
+            let _ = cands.push(d * self.accel.max_along(&d));
+        }
+        if s.w.norm() > 1e-12 {
+            let d = -s.w.normalize();
+            let _ = cands.push(d * self.accel.max_along(&d));
+        }
+        let mut best = (Vec3::zeros(), f64::NEG_INFINITY);
+        for a in &cands {
+            let worst = near
+                .iter()
+                .filter(|n| n.2)
+                .map(|(e, d, _)| slack(e, *d, a))
+                .fold(f64::INFINITY, f64::min);
+            if worst > best.1 {
+                best = (*a, worst);
+            }
+        }
+        if best.1 == f64::NEG_INFINITY {
+            best.1 = f64::INFINITY;
+        }
+        best
     }
 
     fn exit_time(&self, c: &Active, e: &Eval) -> f64 {
@@ -162,12 +213,26 @@ impl Ctx {
         )
     }
 
-    /// Constraints in imminent violation at a state (the escape test of SPEC §5.3).
+    /// Constraints in imminent violation at a state (the escape test of SPEC §5.3): timed cones that could
+    /// no longer be left in time, and — when the joint escape of [`Ctx::escape_plan`] would not stop
+    /// outside every near hard cone with `keep_margin` to spare — the hard cones it would not save.
     fn imminent(&self, s: &PathState) -> HVec<usize, MAX_CONSTRAINTS> {
         let mut out = HVec::new();
         for (j, c) in self.active.iter().enumerate() {
-            if !self.ok(c, s, true) {
+            if c.timed && !self.ok(c, s, true) {
                 let _ = out.push(j);
+            }
+        }
+        let (a, worst) = self.escape_plan(s, &[]);
+        if worst < self.p.keep_margin {
+            for (j, c) in self.active.iter().enumerate() {
+                if c.timed {
+                    continue;
+                }
+                let e = c.geo.eval(&s.r, &s.w, s.tau);
+                if slack(&e, e.theta - c.geo.half_angle, &a) < self.p.keep_margin {
+                    let _ = out.push(j);
+                }
             }
         }
         out
@@ -186,7 +251,32 @@ impl Ctx {
                 }
             }
         }
+        if let Some(&j) = self.imminent(&s).first() {
+            return Err(j);
+        }
         Ok(s)
+    }
+}
+
+/// Distance left beyond the stopping point of a hard cone under escape acceleration `a`, rad: the
+/// deceleration along λ is `a·λ`, reduced by [`crate::geom::DECEL_SAFETY`] and the wide-cone curvature
+/// term. A closing cone that `a` does not decelerate has no stopping point (−∞); a receding one keeps
+/// its distance, less the drift one cycle of acceleration toward it could cause.
+fn slack(e: &Eval, d: f64, a: &Vec3) -> f64 {
+    let along = a.dot(&e.lambda);
+    let curv = (e.theta.cos() / e.theta.sin().max(1e-6)).min(0.0) * e.tangential.powi(2);
+    let dec = along * crate::geom::DECEL_SAFETY + curv;
+    if e.closing <= 0.0 {
+        if dec >= 0.0 {
+            d
+        } else {
+            let t = AVOID_PERIOD_S;
+            d - (0.5 * (-dec) * t * t + e.closing * t).max(0.0)
+        }
+    } else if dec <= 0.0 {
+        f64::NEG_INFINITY
+    } else {
+        d - 0.5 * e.closing * e.closing / dec
     }
 }
 
@@ -565,28 +655,15 @@ fn flow_rate(ctx: &Ctx, s: &PathState, goal: &Goal, speed: f64, tangential: bool
     ctx.rate.limit(&(dir + radial))
 }
 
-/// Escape (SPEC §5.3): the largest acceleration on the ellipsoid along the sum of the escape axes of the
-/// imminent constraints, weighted (design) by the inverse square of their distance from the cone edge.
-/// When the axes cancel (a body vector squeezed between cones) the rate is braked instead.
+/// Escape (SPEC §5.3): the joint escape of [`Ctx::escape_plan`] over the near hard cones and the
+/// constraints `which` (e.g. timed cones that must be left now).
 fn escape_accel(ctx: &Ctx, s: &PathState, which: &[usize]) -> Vec3 {
-    let mut sum = Vec3::zeros();
-    let mut total = 0.0;
-    for &j in which {
-        let Some(c) = ctx.active.get(j) else { continue };
-        let e = c.geo.eval(&s.r, &s.w, s.tau);
-        let d = (e.theta - c.geo.half_angle).max(1e-4);
-        let wgt = 1.0 / (d * d);
-        sum += e.lambda * wgt;
-        total += wgt;
-    }
-    let dir = if total > 0.0 && sum.norm() > 1e-3 * total {
-        sum.normalize()
-    } else if s.w.norm() > 1e-12 {
-        -s.w.normalize()
+    let (a, _) = ctx.escape_plan(s, which);
+    if a.norm() > 0.0 {
+        a
     } else {
-        return Vec3::zeros();
-    };
-    dir * ctx.accel.max_along(&dir)
+        ctx.accel.limit(&(-s.w / AVOID_PERIOD_S))
+    }
 }
 
 /// Detection's fallback when a result is missing (see `Detection`): escape if CMT's own state is in
