@@ -42,7 +42,7 @@ pub struct RunInfo {
 struct ConsStats {
     min_sep: f64,
     max_tacc: f64,
-    /// time of demotion to DETECT, if any
+    /// time of demotion to DETECT, if any (separations after it do not count: the constraint is DETECT)
     demoted_at: Option<f64>,
     entered: bool,
 }
@@ -232,7 +232,7 @@ impl Recorder {
                             }
                         }
                     }
-                    if m.is_finite() {
+                    if m.is_finite() && counts {
                         st.min_sep = st.min_sep.min(m);
                     }
                     if counts {

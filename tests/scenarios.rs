@@ -1,0 +1,259 @@
+//! Every `config/` scenario runs in process; its SPEC §8 properties and its paper-like figures are
+//! asserted, the output is bit-identical on a second run, and the independent checker
+//! (`../shared/tools/check_run.py`, when present with python3) agrees.
+
+use cmt::scenario::Scenario;
+use cmt::sim::simulate;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn run(name: &str) -> (PathBuf, Value, String) {
+    let sc = Scenario::load(&root().join("config").join(format!("{name}.toml"))).unwrap();
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("scen-{name}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = simulate(&sc, &dir).unwrap();
+    assert!(
+        out.unexpected_replies.is_empty(),
+        "{:?}",
+        out.unexpected_replies
+    );
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let events = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
+    (dir, summary, events)
+}
+
+fn margin_mrad(s: &Value, c: &str) -> f64 {
+    s["constraints"][c]["min_margin_rad"].as_f64().unwrap() * 1e3
+}
+
+fn time_inside(s: &Value, c: &str) -> f64 {
+    s["constraints"][c]["max_time_inside_s"].as_f64().unwrap()
+}
+
+fn checker(scenario: &str, dir: &Path, extra: &[&str]) {
+    let tool = root().join("../shared/tools/check_run.py");
+    if !tool.exists() {
+        eprintln!("independent checker not present; skipped");
+        return;
+    }
+    let Ok(out) = Command::new("python3")
+        .arg(&tool)
+        .arg(root().join("config").join(format!("{scenario}.toml")))
+        .arg(dir)
+        .args(extra)
+        .output()
+    else {
+        eprintln!("python3 not available; independent check skipped");
+        return;
+    };
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "check_run.py failed on {scenario}:\n{text}"
+    );
+    assert!(
+        text.lines().last().unwrap_or("").starts_with("OK"),
+        "{text}"
+    );
+}
+
+/// Properties hold, the run rejoined (or not, as expected), and the checker agrees.
+fn common(name: &str, rejoins: bool) -> (PathBuf, Value, String) {
+    let (dir, s, ev) = run(name);
+    assert_eq!(s["properties_ok"], Value::Bool(true), "{name}: {s:#}");
+    assert!(s["max_rate_ratio"].as_f64().unwrap() <= 1.0 + 1e-9);
+    assert!(s["max_accel_ratio"].as_f64().unwrap() <= 1.0 + 1e-9);
+    assert_eq!(s["passthrough_mismatches"], 0);
+    assert_eq!(
+        s["rejoin_time_s"].is_f64(),
+        rejoins,
+        "{name}: rejoin {}",
+        s["rejoin_time_s"]
+    );
+    checker(name, &dir, if rejoins { &["--rejoin"] } else { &[] });
+    (dir, s, ev)
+}
+
+#[test]
+fn single_cone_slew_hard() {
+    let (_, s, _) = common("single_cone_slew", true);
+    let m = margin_mrad(&s, "CONE");
+    // never entered, and hugged: the paper's margins are fractions of a mrad
+    assert!((0.0..5.0).contains(&m), "margin {m} mrad");
+    assert!(s["avoidance_intervals"].as_array().unwrap().len() == 1);
+}
+
+#[test]
+fn single_cone_slew_timed() {
+    let (_, s, _) = common("single_cone_slew_timed", true);
+    let t = time_inside(&s, "CONE");
+    // entered, used most of the 40 s, never more (paper: 36 s)
+    assert!(t > 30.0 && t <= 40.0, "time inside {t}");
+    assert!(
+        margin_mrad(&s, "CONE") < 0.0,
+        "the timed cone should be entered"
+    );
+}
+
+#[test]
+fn single_cone_park_rests_just_outside() {
+    let (dir, s, _) = common("single_cone_park", false);
+    let m = margin_mrad(&s, "CONE");
+    assert!((0.0..5.0).contains(&m), "margin {m}");
+    // at rest at the end, just outside: the last row's separation is Θ + goal margin (2 mrad)
+    let tel = std::fs::read_to_string(dir.join("telemetry.csv")).unwrap();
+    let head: Vec<&str> = tel.lines().next().unwrap().split(',').collect();
+    let last: Vec<&str> = tel.lines().last().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let sep: f64 = last[col("sep_CONE")].parse().unwrap();
+    let w: f64 = (1..=3)
+        .map(|i| {
+            last[col(&format!("cmt_w{i}"))]
+                .parse::<f64>()
+                .unwrap()
+                .powi(2)
+        })
+        .sum::<f64>()
+        .sqrt();
+    assert!(
+        (sep - 30f64.to_radians() - 2e-3).abs() < 5e-4,
+        "rest separation {sep}"
+    );
+    assert!(w < 1e-5, "not at rest: {w}");
+}
+
+#[test]
+fn single_cone_park_timed_leaves_in_time() {
+    let (_, s, ev) = common("single_cone_park_timed", false);
+    let t = time_inside(&s, "CONE");
+    assert!(t > 30.0 && t <= 40.0, "time inside {t}");
+    assert!(ev.contains("\"timed_exit\""));
+}
+
+#[test]
+fn table2() {
+    let (_, s, _) = common("table2", true);
+    let (a, b) = (margin_mrad(&s, "A"), margin_mrad(&s, "B"));
+    // paper: 0.3 mrad from A, 18.3 from B, never inside; 47 of 50 s in C; merge ~750 s
+    assert!((0.0..5.0).contains(&a), "A margin {a}");
+    assert!((0.0..30.0).contains(&b), "B margin {b}");
+    let c = time_inside(&s, "C");
+    assert!(c > 40.0 && c <= 50.0, "C time {c}");
+    let rejoin = s["rejoin_time_s"].as_f64().unwrap();
+    assert!(rejoin < 1000.0, "rejoin {rejoin}");
+}
+
+#[test]
+fn table4() {
+    let (_, s, _) = common("table4", true);
+    let b = margin_mrad(&s, "B");
+    assert!((0.0..5.0).contains(&b), "B margin {b}");
+    assert!(margin_mrad(&s, "A") >= 0.0);
+}
+
+#[test]
+fn table6() {
+    let (_, s, _) = common("table6", true);
+    let t = time_inside(&s, "B");
+    // paper: entered and left with 1.25 s to spare
+    assert!(t > 100.0 && t <= 110.0, "B time {t}");
+}
+
+#[test]
+fn table1_mix_detect_and_off_only_report() {
+    let (_, s, ev) = common("table1_mix", true);
+    assert!((0.0..5.0).contains(&margin_mrad(&s, "const 1")));
+    // DETECT constraints are reported, OFF never is
+    assert!(ev.contains("\"detect_violation\""), "no DETECT report");
+    assert!(ev
+        .lines()
+        .filter(|l| l.contains("detect_violation"))
+        .all(|l| !l.contains("const 3")));
+    assert_eq!(s["constraints"]["const 2"]["violated"], false);
+}
+
+#[test]
+fn dynamic_only_stays_in_ellipsoids_and_rejoins() {
+    let (_, s, ev) = common("dynamic_only", true);
+    assert!(ev.contains("not realizable") || ev.contains("dynamic"));
+    assert!(
+        s["max_rate_ratio"].as_f64().unwrap() > 0.99,
+        "limits not used"
+    );
+}
+
+#[test]
+fn dropkeep_ring_demotes_then_rejoins() {
+    let (_, s, ev) = common("dropkeep_ring", true);
+    let dem: Vec<&str> = ev.lines().filter(|l| l.contains("\"demotion\"")).collect();
+    assert_eq!(dem.len(), 1, "{dem:?}");
+    let e: Value = serde_json::from_str(dem[0]).unwrap();
+    let names: Vec<&str> = e["constraints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    for k in 1..=6 {
+        assert!(names.contains(&format!("ring{k}").as_str()));
+    }
+    assert!(names.contains(&"sun_drop") && !names.contains(&"sun_keep"));
+    assert_eq!(e["severity"], "WARNING_HI");
+    // no ring cone entered before the demotion
+    for k in 1..=6 {
+        assert!(margin_mrad(&s, &format!("ring{k}")) >= 0.0);
+    }
+}
+
+#[test]
+fn moving_celestial_is_dodged() {
+    let (_, s, _) = common("moving_celestial", true);
+    let m = margin_mrad(&s, "comet_x");
+    assert!((0.0..10.0).contains(&m), "margin {m}");
+}
+
+#[test]
+fn same_scenario_same_bytes() {
+    let sc = Scenario::load(&root().join("config/table2.toml")).unwrap();
+    let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    let (a, b) = (base.join("det-a"), base.join("det-b"));
+    let _ = std::fs::remove_dir_all(&a);
+    let _ = std::fs::remove_dir_all(&b);
+    simulate(&sc, &a).unwrap();
+    simulate(&sc, &b).unwrap();
+    for f in ["telemetry.csv", "summary.json", "events.jsonl"] {
+        let x = std::fs::read(a.join(f)).unwrap();
+        let y = std::fs::read(b.join(f)).unwrap();
+        assert!(x == y, "{f} differs between two runs");
+    }
+}
+
+#[test]
+fn cli_sim_exit_codes() {
+    let bin = env!("CARGO_BIN_EXE_cmt");
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("cli-sim");
+    let ok = Command::new(bin)
+        .args(["sim", "config/single_cone_slew.toml", "--out"])
+        .arg(&dir)
+        .current_dir(root())
+        .status()
+        .unwrap();
+    assert_eq!(ok.code(), Some(0));
+    for f in ["telemetry.csv", "summary.json", "events.jsonl"] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    let bad = Command::new(bin)
+        .args(["sim", "config/does_not_exist.toml", "--out"])
+        .arg(&dir)
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("does_not_exist.toml"));
+}
