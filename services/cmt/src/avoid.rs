@@ -532,22 +532,6 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
     };
 
     let imminent = ctx.imminent(&start);
-    if std::env::var_os("CMT_DEBUG_AVOID").is_some() {
-        for c in &ctx.active {
-            let e = c.geo.eval(&start.r, &start.w, start.tau);
-            eprintln!(
-                "k={} apply={} idx={} d={:.6} delta={:.6} closing={:.6e} imminent={:?} phi={:.4}",
-                req.header.epoch,
-                req.apply_epoch,
-                c.idx,
-                e.theta - c.geo.half_angle,
-                e.stopping(ctx.alpha_min),
-                e.closing,
-                imminent,
-                phi
-            );
-        }
-    }
     if imminent.is_empty() {
         // Clear: the approach law, if the direct path to the goal is free of nearby cones and the cycle
         // checks out
