@@ -1,6 +1,8 @@
 //! cmt: the Constraint Monitor testbed (scenario files, ground command syntax, the `cmt` CLI).
 
+pub mod bus;
 pub mod ground;
 pub mod record;
 pub mod scenario;
 pub mod sim;
+pub mod testbed;

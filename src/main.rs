@@ -33,6 +33,47 @@ enum Command {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The multi-process testbed: each service a separate process over iceoryx2; write DIR.
+    Run {
+        /// The scenario file (TOML).
+        scenario: PathBuf,
+        /// Run directory to write (created if needed).
+        #[arg(long)]
+        out: PathBuf,
+        /// Run the clock N times faster than real time (deadlines scale with it).
+        #[arg(long, default_value_t = 1.0, conflicts_with = "realtime")]
+        speed: f64,
+        /// Real time (N = 1).
+        #[arg(long)]
+        realtime: bool,
+        /// Do not request SCHED_FIFO priorities.
+        #[arg(long)]
+        no_fifo: bool,
+        /// Do not lock memory (mlockall).
+        #[arg(long)]
+        no_mlock: bool,
+        /// Do not pin processes to CPUs.
+        #[arg(long)]
+        no_affinity: bool,
+        /// Do not restart a service that dies.
+        #[arg(long)]
+        no_restart: bool,
+    },
+    /// Send a ground command to the live run writing DIR; prints the accept/reject reply.
+    Ground {
+        /// Run directory of a live `cmt run`.
+        dir: PathBuf,
+        /// The command, e.g. `add D celestial=SUN body=B1 half_angle_deg=20` or `remove A`.
+        #[arg(required = true, num_args = 1.., allow_hyphen_values = true)]
+        command: Vec<String>,
+    },
+    /// One testbed service process (started by `cmt run`).
+    #[command(hide = true)]
+    Service {
+        name: String,
+        #[arg(long)]
+        run: PathBuf,
+    },
     /// Parse and check a scenario file; exit 0, or 2 with an error naming file, line and key.
     Validate {
         /// The scenario file (TOML).
@@ -67,6 +108,30 @@ fn main() -> ExitCode {
     let outcome = match cli.command {
         Command::Validate { scenario } => validate(&scenario),
         Command::Sim { scenario, out } => sim(&scenario, &out),
+        Command::Run {
+            scenario,
+            out,
+            speed,
+            realtime,
+            no_fifo,
+            no_mlock,
+            no_affinity,
+            no_restart,
+        } => run(
+            &scenario,
+            &out,
+            cmt::testbed::RunOpts {
+                speed: if realtime { 1.0 } else { speed },
+                rt: cmt::testbed::RtOpts {
+                    fifo: !no_fifo,
+                    mlock: !no_mlock,
+                    affinity: !no_affinity,
+                },
+                restart: !no_restart,
+            },
+        ),
+        Command::Ground { dir, command } => ground(&dir, &command),
+        Command::Service { name, run } => return cmt::testbed::service_main(&name, &run),
     };
     match outcome {
         Outcome::Ok => ExitCode::SUCCESS,
@@ -142,5 +207,45 @@ fn sim(path: &Path, out: &Path) -> Outcome {
         )),
         Err(cmt::sim::SimError::Input(m)) => Outcome::BadInput(m),
         Err(e) => Outcome::Internal(e.to_string()),
+    }
+}
+
+fn run(path: &Path, out: &Path, opts: cmt::testbed::RunOpts) -> Outcome {
+    if !(opts.speed.is_finite() && opts.speed > 0.0 && opts.speed <= 1000.0) {
+        return Outcome::BadInput(format!("--speed {}: must be in (0, 1000]", opts.speed));
+    }
+    match cmt::testbed::supervise(path, out, opts) {
+        Ok(true) => {
+            println!(
+                "run finished, properties ok; run directory {}",
+                out.display()
+            );
+            Outcome::Ok
+        }
+        Ok(false) => Outcome::PropertyViolated(format!(
+            "run finished; a SPEC section 8 property was violated (see {}/summary.json)",
+            out.display()
+        )),
+        Err(e) if e.starts_with("bad input: ") => {
+            Outcome::BadInput(e["bad input: ".len()..].to_string())
+        }
+        Err(e) => Outcome::Internal(e),
+    }
+}
+
+fn ground(dir: &Path, words: &[String]) -> Outcome {
+    match cmt::testbed::ground(dir, words) {
+        Ok((true, reason)) => {
+            println!("accepted: {reason}");
+            Outcome::Ok
+        }
+        Ok((false, reason)) => {
+            println!("rejected: {reason}");
+            Outcome::BadInput(format!("command rejected: {reason}"))
+        }
+        Err(e) if e.starts_with("bad input: ") => {
+            Outcome::BadInput(e["bad input: ".len()..].to_string())
+        }
+        Err(e) => Outcome::Internal(e),
     }
 }

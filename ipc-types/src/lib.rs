@@ -602,7 +602,11 @@ pub mod modify {
 #[type_name("cmt.GroundCommand.v1")]
 #[repr(C)]
 pub struct GroundCommand {
+    /// Sender's id for matching the reply (unique per sender and command).
     pub seq: u64,
+    /// Epoch at which to execute; 0 = at the next cycle. Scenario-timed commands carry their epoch so
+    /// that `sim` and `run` execute them in the same cycle.
+    pub exec_epoch: u64,
     /// [`GroundOp`] code.
     pub op: u32,
     /// MODIFY: [`modify`] bits.

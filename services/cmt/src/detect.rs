@@ -184,7 +184,8 @@ impl Detection {
                     Ok(format!("{p} set"))
                 }),
         };
-        r.map_err(|e| e.to_string())
+        r.map(|s| format!("{s} ({} constraints in the table)", self.table.len()))
+            .map_err(|e| e.to_string())
     }
 
     /// One detection cycle.

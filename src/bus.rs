@@ -1,0 +1,267 @@
+//! The testbed's transport: thin typed wrappers over iceoryx2 0.10 `ipc::Service` publish-subscribe,
+//! each topic paired with an event service of the same name so a publish wakes the subscribers' WaitSet.
+//!
+//! Each run gets its own iceoryx2 prefix and root path derived from a run id, so runs (and tests) in
+//! parallel never see each other's services; [`Bus::remove_run_files`] clears a run's root path.
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher as IoxPublisher;
+use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
+use iceoryx2::prelude::*;
+use std::fmt::Debug;
+use std::time::Duration;
+
+/// A transport failure, with what was being done.
+#[derive(Debug)]
+pub struct BusError(pub String);
+
+impl std::fmt::Display for BusError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for BusError {}
+
+fn err<E: Debug>(what: &str) -> impl FnOnce(E) -> BusError + '_ {
+    move |e| BusError(format!("{what}: {e:?}"))
+}
+
+/// Topic names of the testbed (one place, so processes agree).
+pub mod topics {
+    pub const ACM: &str = "cmt/acm";
+    pub const VECTORS: &str = "cmt/ivp";
+    pub const COMMAND: &str = "cmt/command";
+    pub const TELEMETRY: &str = "cmt/telemetry";
+    pub const EVENTS: &str = "cmt/events";
+    pub const AVOID_REQUEST: &str = "cmt/avoid_request";
+    pub const AVOID_RESULT: &str = "cmt/avoid_result";
+    pub const PLANT: &str = "cmt/plant";
+    pub const GROUND: &str = "cmt/ground";
+    pub const GROUND_REPLY: &str = "cmt/ground_reply";
+    pub const TIMING: &str = "cmt/timing";
+    pub const CHECKPOINT: &str = "cmt/detect_checkpoint";
+}
+
+/// Root path of a run's iceoryx2 resources.
+pub fn run_root(run_id: &str) -> String {
+    format!("/tmp/cmt-iox2/{run_id}/")
+}
+
+/// One process's connection to a run.
+pub struct Bus {
+    node: Node<ipc::Service>,
+}
+
+/// How a topic is dimensioned.
+#[derive(Debug, Clone, Copy)]
+pub struct TopicOpts {
+    /// Samples a late-joining subscriber receives.
+    pub history: usize,
+    /// Samples each subscriber can hold unread.
+    pub buffer: usize,
+}
+
+impl Default for TopicOpts {
+    fn default() -> Self {
+        TopicOpts {
+            history: 1,
+            buffer: 64,
+        }
+    }
+}
+
+impl Bus {
+    /// Join run `run_id` as node `name`.
+    pub fn open(run_id: &str, name: &str) -> Result<Bus, BusError> {
+        let mut config = Config::global_config().clone();
+        let prefix = format!("cmt_{run_id}_");
+        config.global.prefix = FileName::new(prefix.as_bytes()).map_err(err("run prefix"))?;
+        let root = run_root(run_id);
+        std::fs::create_dir_all(&root).map_err(err("run root path"))?;
+        config
+            .global
+            .set_root_path(&Path::new(root.as_bytes()).map_err(err("root path"))?);
+        let node = NodeBuilder::new()
+            .name(&NodeName::new(name).map_err(err("node name"))?)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(err("node creation"))?;
+        Ok(Bus { node })
+    }
+
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    fn name(topic: &str) -> Result<ServiceName, BusError> {
+        ServiceName::new(topic).map_err(err("service name"))
+    }
+
+    fn pubsub<T: ZeroCopySend + Debug + 'static>(
+        &self,
+        topic: &str,
+        o: TopicOpts,
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
+        BusError,
+    > {
+        self.node
+            .service_builder(&Self::name(topic)?)
+            .publish_subscribe::<T>()
+            .history_size(o.history)
+            .subscriber_max_buffer_size(o.buffer)
+            .max_publishers(8)
+            .max_subscribers(16)
+            .max_nodes(32)
+            .enable_safe_overflow(true)
+            .open_or_create()
+            .map_err(err(topic))
+    }
+
+    fn event(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>, BusError> {
+        self.node
+            .service_builder(&Self::name(topic)?)
+            .event()
+            .max_notifiers(16)
+            .max_listeners(16)
+            .max_nodes(32)
+            .open_or_create()
+            .map_err(err(topic))
+    }
+
+    pub fn publisher<T: ZeroCopySend + Copy + Debug + 'static>(
+        &self,
+        topic: &str,
+        o: TopicOpts,
+    ) -> Result<Publisher<T>, BusError> {
+        let p = self
+            .pubsub::<T>(topic, o)?
+            .publisher_builder()
+            .create()
+            .map_err(err(topic))?;
+        let n = self
+            .event(topic)?
+            .notifier_builder()
+            .create()
+            .map_err(err(topic))?;
+        Ok(Publisher { p, n })
+    }
+
+    pub fn subscriber<T: ZeroCopySend + Copy + Debug + 'static>(
+        &self,
+        topic: &str,
+        o: TopicOpts,
+    ) -> Result<Subscriber<T>, BusError> {
+        let s = self
+            .pubsub::<T>(topic, o)?
+            .subscriber_builder()
+            .create()
+            .map_err(err(topic))?;
+        let l = self
+            .event(topic)?
+            .listener_builder()
+            .create()
+            .map_err(err(topic))?;
+        Ok(Subscriber { s, l })
+    }
+
+    /// Remove the resources of nodes whose processes died (iceoryx2 only notices dead processes when
+    /// someone asks). Returns (cleaned, failed).
+    pub fn cleanup_dead_nodes(&self) -> (u64, u64) {
+        let s = self.node.try_cleanup_dead_nodes();
+        (s.cleanups, s.failed_cleanups)
+    }
+
+    /// Delete a finished run's root path (best effort).
+    pub fn remove_run_files(run_id: &str) {
+        let _ = std::fs::remove_dir_all(run_root(run_id));
+    }
+}
+
+/// Typed publisher that wakes the topic's listeners after each send.
+pub struct Publisher<T: ZeroCopySend + Debug + 'static> {
+    p: IoxPublisher<ipc::Service, T, ()>,
+    n: Notifier<ipc::Service>,
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Publisher<T> {
+    pub fn send(&self, v: T) -> Result<(), BusError> {
+        self.p.send_copy(v).map_err(err("send"))?;
+        self.n.notify().map_err(err("notify"))?;
+        Ok(())
+    }
+}
+
+/// Typed subscriber with the topic's listener (for a WaitSet).
+pub struct Subscriber<T: ZeroCopySend + Debug + 'static> {
+    s: IoxSubscriber<ipc::Service, T, ()>,
+    l: Listener<ipc::Service>,
+}
+
+impl<T: ZeroCopySend + Copy + Debug + 'static> Subscriber<T> {
+    /// Next unread sample, copied out.
+    pub fn recv(&self) -> Result<Option<T>, BusError> {
+        Ok(self
+            .s
+            .receive()
+            .map_err(err("receive"))?
+            .map(|s| *s.payload()))
+    }
+
+    /// Drain pending wake-up notifications (call before reading, so a WaitSet does not fire again for
+    /// data already consumed).
+    pub fn clear_wakeups(&self) {
+        let _ = self.l.try_wait(|_| {});
+    }
+
+    pub fn listener(&self) -> &Listener<ipc::Service> {
+        &self.l
+    }
+}
+
+/// Outcome of waiting.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// Something was published on an attached topic.
+    Data,
+    /// The timeout passed.
+    Timeout,
+    /// SIGTERM/SIGINT: stop.
+    Terminate,
+}
+
+/// A WaitSet that honours SIGTERM/SIGINT as termination requests.
+pub fn waitset() -> Result<WaitSet<ipc::Service>, BusError> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<ipc::Service>()
+        .map_err(err("waitset"))
+}
+
+/// Wait until an attachment of `ws` fires or `timeout` passes. `Interrupt` (e.g. after SIGSTOP/SIGCONT)
+/// is reported as a timeout so callers simply re-check their clock and keep looping.
+pub fn wait(ws: &WaitSet<ipc::Service>, timeout: Duration) -> Result<Wake, BusError> {
+    let mut got = false;
+    let r = ws
+        .wait_and_process_once_with_timeout(
+            |_id| {
+                got = true;
+                CallbackProgression::Continue
+            },
+            timeout,
+        )
+        .map_err(err("waitset wait"))?;
+    Ok(match r {
+        WaitSetRunResult::TerminationRequest => Wake::Terminate,
+        _ if got => Wake::Data,
+        _ => Wake::Timeout,
+    })
+}
+
+pub use iceoryx2::waitset::WaitSetRunResult;

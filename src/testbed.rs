@@ -1,0 +1,1071 @@
+//! `cmt run`: the multi-process testbed (SPEC §7). The same service step functions as `cmt sim`, each in
+//! its own process, exchanging `ipc-types` messages over iceoryx2 (see [`crate::bus`]).
+//!
+//! Processes and phases inside a 125 ms cycle `k` (released at absolute times `t0 + k·P`, `P = 125 ms / speed`):
+//!
+//! | process | wakes on | consumes | publishes |
+//! |---|---|---|---|
+//! | `acm` | release `k` | — | `cmt/acm` (epoch k) |
+//! | `ivp` | release `k` | — | `cmt/ivp` (epoch k) |
+//! | `detect` | release `k`, then ACM + IVP of epoch k (input deadline `k·P + P/2`) | acm, ivp, ground, avoid results | `cmt/command`, `cmt/telemetry`, `cmt/events`, `cmt/ground_reply`, every 16th cycle while engaged `cmt/avoid_request` |
+//! | `avoid` | an avoidance request (released at `16j`) | avoid request | `cmt/avoid_result` (due at `16(j+1)`, deadline = that release) |
+//! | `plant` | detection's command of epoch k (deadline `k·P + 0.9P`, else extrapolate) | command | `cmt/plant` |
+//! | `recorder` | any of the above | telemetry, events, plant, timing, ivp | the run directory |
+//!
+//! The supervisor (`cmt run` itself) starts them, keeps `processes.json` current, restarts a dead one,
+//! runs iceoryx2 dead-node cleanup, sends the scenario's timed ground commands ahead of their epoch, and
+//! stops everything at the end.
+
+use crate::bus::{self, topics, Bus, BusError, TopicOpts, Wake};
+use crate::record::{Recorder, RunInfo};
+use crate::scenario::Scenario;
+use crate::sim::{cycles, run_info, Services};
+use ipc_types::*;
+use serde_json::{json, Value};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode};
+use std::time::Duration;
+
+/// The service processes, in start order.
+pub const SERVICES: &[&str] = &["recorder", "avoid", "plant", "detect", "ivp", "acm"];
+
+/// Task codes of [`TimingRecord::task`].
+pub const TASKS: &[&str] = &["detect", "avoid", "acm", "ivp", "plant"];
+
+/// What every process of a run reads from `DIR/run.json`.
+#[derive(Debug, Clone)]
+pub struct RunConfig {
+    pub run_id: String,
+    pub scenario: PathBuf,
+    pub out: PathBuf,
+    /// CLOCK_MONOTONIC ns of epoch 0's release.
+    pub t0_ns: i64,
+    pub speed: f64,
+    pub cycles: u64,
+    pub rt: RtOpts,
+}
+
+/// Real-time setup requested.
+#[derive(Debug, Clone, Copy)]
+pub struct RtOpts {
+    pub fifo: bool,
+    pub mlock: bool,
+    pub affinity: bool,
+}
+
+impl RunConfig {
+    pub fn period_ns(&self) -> i64 {
+        (DETECT_PERIOD_S * 1e9 / self.speed).round() as i64
+    }
+
+    pub fn release_ns(&self, k: u64) -> i64 {
+        self.t0_ns + k as i64 * self.period_ns()
+    }
+
+    /// The first epoch whose release is not yet past (a restarted process resumes there).
+    pub fn current_epoch(&self) -> u64 {
+        let dt = now_ns() - self.t0_ns;
+        if dt <= 0 {
+            0
+        } else {
+            ((dt + self.period_ns() - 1) / self.period_ns()) as u64
+        }
+    }
+
+    fn to_json(&self) -> Value {
+        json!({
+            "run_id": self.run_id, "scenario": self.scenario, "out": self.out, "t0_ns": self.t0_ns,
+            "speed": self.speed, "cycles": self.cycles,
+            "rt": {"fifo": self.rt.fifo, "mlock": self.rt.mlock, "affinity": self.rt.affinity},
+        })
+    }
+
+    pub fn load(dir: &Path) -> Result<RunConfig, String> {
+        let p = dir.join("run.json");
+        let text = std::fs::read_to_string(&p)
+            .map_err(|e| format!("{}: cannot read ({e}); is a run live there?", p.display()))?;
+        let v: Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", p.display()))?;
+        let s = |k: &str| {
+            v[k].as_str()
+                .map(str::to_string)
+                .ok_or(format!("{}: no {k}", p.display()))
+        };
+        Ok(RunConfig {
+            run_id: s("run_id")?,
+            scenario: PathBuf::from(s("scenario")?),
+            out: PathBuf::from(s("out")?),
+            t0_ns: v["t0_ns"].as_i64().ok_or("run.json: t0_ns")?,
+            speed: v["speed"].as_f64().ok_or("run.json: speed")?,
+            cycles: v["cycles"].as_u64().ok_or("run.json: cycles")?,
+            rt: RtOpts {
+                fifo: v["rt"]["fifo"].as_bool().unwrap_or(false),
+                mlock: v["rt"]["mlock"].as_bool().unwrap_or(false),
+                affinity: v["rt"]["affinity"].as_bool().unwrap_or(false),
+            },
+        })
+    }
+}
+
+/// CLOCK_MONOTONIC, ns (system-wide, so all processes of a run share it).
+pub fn now_ns() -> i64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec * 1_000_000_000 + ts.tv_nsec
+}
+
+/// Sleep until an absolute CLOCK_MONOTONIC time (never accumulates drift). Returns false on a
+/// termination request.
+fn sleep_until(bus: &Bus, t_ns: i64) -> bool {
+    loop {
+        let d = t_ns - now_ns();
+        if d <= 0 {
+            return true;
+        }
+        match bus.node().wait(Duration::from_nanos(d as u64)) {
+            Ok(()) => {}
+            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => return false,
+            // SIGCONT, SIGINT and friends: re-check the clock and keep going
+            Err(_) => {}
+        }
+    }
+}
+
+/// Scheduling priorities (SCHED_FIFO) by role: detection above the controller above ACM/IVP above
+/// the recorder above avoidance (SPEC §7: avoidance is the background task).
+fn priority(role: &str) -> i32 {
+    match role {
+        "detect" => 80,
+        "plant" => 70,
+        "acm" | "ivp" => 60,
+        "recorder" => 40,
+        "avoid" => 30,
+        _ => 20,
+    }
+}
+
+/// Apply the real-time setup where permitted; returns what is in force (and warnings).
+fn rt_setup(role: &str, o: RtOpts) -> Value {
+    let mut st = serde_json::Map::new();
+    if o.fifo {
+        let p = libc::sched_param {
+            sched_priority: priority(role),
+        };
+        // SAFETY: plain syscall on this process with a valid parameter struct.
+        let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) };
+        if r != 0 {
+            eprintln!(
+                "warning: {role}: SCHED_FIFO not permitted ({}); running SCHED_OTHER",
+                std::io::Error::last_os_error()
+            );
+        }
+        st.insert(
+            "sched".into(),
+            json!(if r == 0 { "SCHED_FIFO" } else { "SCHED_OTHER" }),
+        );
+        st.insert(
+            "priority".into(),
+            json!(if r == 0 { priority(role) } else { 0 }),
+        );
+    } else {
+        st.insert("sched".into(), json!("SCHED_OTHER"));
+    }
+    if o.mlock {
+        // SAFETY: plain syscall.
+        let r = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        if r != 0 {
+            eprintln!(
+                "warning: {role}: mlockall not permitted ({})",
+                std::io::Error::last_os_error()
+            );
+        }
+        st.insert("mlockall".into(), json!(r == 0));
+    } else {
+        st.insert("mlockall".into(), json!(false));
+    }
+    if o.affinity {
+        // SAFETY: sysconf is a plain query.
+        let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
+        // the periodic chain shares the last CPU; avoidance and the recorder the first
+        let cpu = match role {
+            "avoid" | "recorder" => 0,
+            _ => n - 1,
+        };
+        // SAFETY: the cpu set is zeroed and filled with a valid index before use.
+        let r = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if r != 0 {
+            eprintln!(
+                "warning: {role}: CPU affinity not permitted ({})",
+                std::io::Error::last_os_error()
+            );
+        }
+        st.insert("cpu".into(), json!(if r == 0 { Some(cpu) } else { None }));
+    }
+    Value::Object(st)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn timing(
+    task: usize,
+    k: u64,
+    rel: i64,
+    wake: i64,
+    start: i64,
+    end: i64,
+    deadline: i64,
+    t0: i64,
+) -> TimingRecord {
+    TimingRecord {
+        epoch: k,
+        task: task as u32,
+        flags: (end > deadline) as u32,
+        release_ns: rel - t0,
+        wake_ns: wake - t0,
+        start_ns: start - t0,
+        end_ns: end - t0,
+        deadline_ns: deadline - t0,
+    }
+}
+
+fn topic_opts(buffer: usize) -> TopicOpts {
+    TopicOpts { history: 1, buffer }
+}
+
+/// Entry point of `cmt service NAME --run DIR` (started by the supervisor).
+pub fn service_main(name: &str, dir: &Path) -> ExitCode {
+    match service(name, dir) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: {e}");
+            ExitCode::from(3)
+        }
+    }
+}
+
+fn service(name: &str, dir: &Path) -> Result<(), String> {
+    let cfg = RunConfig::load(dir)?;
+    let sc = Scenario::load(&cfg.scenario).map_err(|e| e.to_string())?;
+    let rt = rt_setup(name, cfg.rt);
+    let _ = std::fs::write(dir.join(format!("rt_{name}.json")), rt.to_string());
+    let bus = Bus::open(&cfg.run_id, &format!("{name}-{}", std::process::id()))
+        .map_err(|e| e.to_string())?;
+    let r = match name {
+        "acm" => run_acm(&cfg, &sc, &bus),
+        "ivp" => run_ivp(&cfg, &sc, &bus),
+        "detect" => run_detect(&cfg, &sc, &bus),
+        "avoid" => run_avoid(&cfg, &bus),
+        "plant" => run_plant(&cfg, &sc, &bus),
+        "recorder" => run_recorder(&cfg, &sc, &bus),
+        other => return Err(format!("unknown service {other:?}")),
+    };
+    r.map_err(|e| e.to_string())
+}
+
+fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
+    let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
+    let out = bus.publisher::<AcmCommand>(topics::ACM, topic_opts(16))?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let p = cfg.period_ns();
+    for k in cfg.current_epoch()..cfg.cycles {
+        let rel = cfg.release_ns(k);
+        if !sleep_until(bus, rel) {
+            break;
+        }
+        let wake = now_ns();
+        out.send(sv.acm.command(k, k + 1))?;
+        let end = now_ns();
+        tim.send(timing(2, k, rel, wake, wake, end, rel + p, cfg.t0_ns))?;
+    }
+    Ok(())
+}
+
+fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
+    let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
+    let out = bus.publisher::<VectorSet>(topics::VECTORS, topic_opts(16))?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let p = cfg.period_ns();
+    for k in cfg.current_epoch()..cfg.cycles {
+        let rel = cfg.release_ns(k);
+        if !sleep_until(bus, rel) {
+            break;
+        }
+        let wake = now_ns();
+        out.send(sv.ivp.vector_set(k, k + 1))?;
+        let end = now_ns();
+        tim.send(timing(3, k, rel, wake, wake, end, rel + p, cfg.t0_ns))?;
+    }
+    Ok(())
+}
+
+fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
+    let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
+    let mut det = sv.monitor.detect;
+    let acm_s = bus.subscriber::<AcmCommand>(topics::ACM, topic_opts(16))?;
+    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, topic_opts(16))?;
+    let res_s = bus.subscriber::<AvoidResult>(topics::AVOID_RESULT, topic_opts(8))?;
+    let gnd_s = bus.subscriber::<GroundCommand>(
+        topics::GROUND,
+        TopicOpts {
+            history: 0,
+            buffer: 64,
+        },
+    )?;
+    let cmd_p = bus.publisher::<CmtCommand>(topics::COMMAND, topic_opts(16))?;
+    let tel_p = bus.publisher::<DetectTelemetry>(topics::TELEMETRY, topic_opts(256))?;
+    let ev_p = bus.publisher::<Event>(topics::EVENTS, topic_opts(256))?;
+    let req_p = bus.publisher::<AvoidRequest>(topics::AVOID_REQUEST, topic_opts(4))?;
+    let rep_p = bus.publisher::<GroundReply>(
+        topics::GROUND_REPLY,
+        TopicOpts {
+            history: 0,
+            buffer: 64,
+        },
+    )?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let ws = bus::waitset()?;
+    let _g1 = ws
+        .attach_notification(acm_s.listener())
+        .map_err(|e| BusError(format!("{e:?}")))?;
+    let _g2 = ws
+        .attach_notification(ivp_s.listener())
+        .map_err(|e| BusError(format!("{e:?}")))?;
+    let p = cfg.period_ns();
+    let mut acm_buf: BTreeMap<u64, AcmCommand> = BTreeMap::new();
+    let mut ivp_buf: BTreeMap<u64, VectorSet> = BTreeMap::new();
+    let mut ground: Vec<GroundCommand> = Vec::new();
+    let mut result: Option<AvoidResult> = None;
+    let mut k = cfg.current_epoch();
+    while k < cfg.cycles {
+        let rel = cfg.release_ns(k);
+        if !sleep_until(bus, rel) {
+            break;
+        }
+        let wake = now_ns();
+        // no backlog: a release found already past by a whole cycle is skipped (the recorder marks the gap)
+        if wake > rel + p {
+            let now_k = cfg.current_epoch().saturating_sub(1).max(k + 1);
+            let ev = Event::new(
+                k,
+                Severity::WarningHi,
+                EventKind::DeadlineMiss,
+                &format!(
+                    "detection woke {} us late: cycles {k}..{now_k} skipped",
+                    (wake - rel) / 1000
+                ),
+            );
+            ev_p.send(ev)?;
+            tim.send(TimingRecord {
+                flags: 2,
+                ..timing(0, k, rel, wake, wake, wake, rel + p, cfg.t0_ns)
+            })?;
+            k = now_k;
+            continue;
+        }
+        // wait for ACM and IVP of epoch k, until the input deadline
+        let input_deadline = rel + p / 2;
+        loop {
+            acm_s.clear_wakeups();
+            ivp_s.clear_wakeups();
+            while let Some(m) = acm_s.recv()? {
+                if m.header.epoch >= k {
+                    acm_buf.insert(m.header.epoch, m);
+                }
+            }
+            while let Some(m) = ivp_s.recv()? {
+                if m.header.epoch >= k {
+                    ivp_buf.insert(m.header.epoch, m);
+                }
+            }
+            if acm_buf.contains_key(&k) && ivp_buf.contains_key(&k) {
+                break;
+            }
+            let left = input_deadline - now_ns();
+            if left <= 0 {
+                break;
+            }
+            if bus::wait(&ws, Duration::from_nanos(left as u64))? == Wake::Terminate {
+                return Ok(());
+            }
+        }
+        let start = now_ns();
+        while let Some(r) = res_s.recv()? {
+            result = Some(r);
+        }
+        while let Some(g) = gnd_s.recv()? {
+            ground.push(g);
+        }
+        let due: Vec<GroundCommand> = ground
+            .iter()
+            .filter(|g| g.exec_epoch <= k)
+            .copied()
+            .collect();
+        ground.retain(|g| g.exec_epoch > k);
+        let acm = acm_buf.remove(&k);
+        let vec = ivp_buf.remove(&k);
+        acm_buf.retain(|e, _| *e > k);
+        ivp_buf.retain(|e, _| *e > k);
+        let avoid = result.filter(|r| r.apply_epoch == k);
+        if result.is_some_and(|r| r.apply_epoch <= k) {
+            result = None;
+        }
+        let o = det.step(&ipc_types_input(
+            k,
+            acm.as_ref(),
+            vec.as_ref(),
+            avoid.as_ref(),
+            &due,
+        ));
+        cmd_p.send(o.cmd)?;
+        if let Some(req) = &o.request {
+            req_p.send(*req)?;
+        }
+        tel_p.send(o.telemetry)?;
+        for e in &o.events {
+            ev_p.send(*e)?;
+        }
+        for r in &o.replies {
+            rep_p.send(*r)?;
+        }
+        let end = now_ns();
+        tim.send(timing(0, k, rel, wake, start, end, rel + p, cfg.t0_ns))?;
+        k += 1;
+    }
+    Ok(())
+}
+
+fn ipc_types_input<'a>(
+    epoch: u64,
+    acm: Option<&'a AcmCommand>,
+    vectors: Option<&'a VectorSet>,
+    avoid: Option<&'a AvoidResult>,
+    ground: &'a [GroundCommand],
+) -> cmt_core::DetectInput<'a> {
+    cmt_core::DetectInput {
+        epoch,
+        acm,
+        vectors,
+        avoid,
+        ground,
+    }
+}
+
+fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
+    let req_s = bus.subscriber::<AvoidRequest>(topics::AVOID_REQUEST, topic_opts(4))?;
+    let res_p = bus.publisher::<AvoidResult>(topics::AVOID_RESULT, topic_opts(8))?;
+    let ev_p = bus.publisher::<Event>(topics::EVENTS, topic_opts(256))?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let ws = bus::waitset()?;
+    let _g = ws
+        .attach_notification(req_s.listener())
+        .map_err(|e| BusError(format!("{e:?}")))?;
+    let mut seq = 0u64;
+    let last = cfg.release_ns(cfg.cycles) + 1_000_000_000;
+    while now_ns() < last {
+        match bus::wait(&ws, Duration::from_millis(200))? {
+            Wake::Terminate => break,
+            Wake::Timeout => continue,
+            Wake::Data => {}
+        }
+        req_s.clear_wakeups();
+        // only the newest request matters
+        let mut req = None;
+        while let Some(r) = req_s.recv()? {
+            req = Some(r);
+        }
+        let Some(req) = req else { continue };
+        let rel = cfg.release_ns(req.header.epoch);
+        let wake = now_ns();
+        seq += 1;
+        let r = cmt_core::avoid::avoid(&req, seq);
+        let end = now_ns();
+        let deadline = cfg.release_ns(req.apply_epoch);
+        if end <= deadline {
+            res_p.send(r)?;
+        } else {
+            ev_p.send(Event::new(
+                req.header.epoch,
+                Severity::WarningHi,
+                EventKind::DeadlineMiss,
+                &format!(
+                    "avoidance result for epoch {} finished {} us after its deadline: discarded",
+                    req.apply_epoch,
+                    (end - deadline) / 1000
+                ),
+            ))?;
+        }
+        tim.send(timing(
+            1,
+            req.header.epoch,
+            rel,
+            wake,
+            wake,
+            end,
+            deadline,
+            cfg.t0_ns,
+        ))?;
+    }
+    Ok(())
+}
+
+fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
+    let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
+    let cmd_s = bus.subscriber::<CmtCommand>(topics::COMMAND, topic_opts(16))?;
+    let out = bus.publisher::<PlantState>(topics::PLANT, topic_opts(64))?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let Some(mut plant) = sv.plant else {
+        // no plant in this scenario: nothing to do but stay alive until the end
+        let _ = sleep_until(bus, cfg.release_ns(cfg.cycles));
+        return Ok(());
+    };
+    // a restarted plant continues from its last published state
+    if let Ok(own) = bus.subscriber::<PlantState>(topics::PLANT, topic_opts(64)) {
+        let mut last = None;
+        while let Ok(Some(s)) = own.recv() {
+            last = Some(s);
+        }
+        if let Some(s) = last {
+            if let Ok(p) = cmt_plant::Plant::new(*plant.config(), s.q, s.w) {
+                plant = p;
+            }
+        }
+    }
+    let ws = bus::waitset()?;
+    let _g = ws
+        .attach_notification(cmd_s.listener())
+        .map_err(|e| BusError(format!("{e:?}")))?;
+    let p = cfg.period_ns();
+    let mut buf: BTreeMap<u64, CmtCommand> = BTreeMap::new();
+    let mut controller = Controller::try_from(sc.limits.active).unwrap_or(Controller::Rcs);
+    for k in cfg.current_epoch()..cfg.cycles {
+        let rel = cfg.release_ns(k);
+        if !sleep_until(bus, rel) {
+            break;
+        }
+        let wake = now_ns();
+        let deadline = rel + p * 9 / 10;
+        loop {
+            cmd_s.clear_wakeups();
+            while let Some(c) = cmd_s.recv()? {
+                if c.header.epoch >= k {
+                    buf.insert(c.header.epoch, c);
+                }
+            }
+            if buf.contains_key(&k) {
+                break;
+            }
+            let left = deadline - now_ns();
+            if left <= 0 {
+                break;
+            }
+            if bus::wait(&ws, Duration::from_nanos(left as u64))? == Wake::Terminate {
+                return Ok(());
+            }
+        }
+        let start = now_ns();
+        let st = match buf.remove(&k) {
+            Some(c) => {
+                if let Some(ctrl) = controller_of(&c) {
+                    controller = ctrl;
+                }
+                plant.step(&c, controller)
+            }
+            None => plant.step_missing(k),
+        };
+        buf.retain(|e, _| *e > k);
+        out.send(st)?;
+        let end = now_ns();
+        tim.send(timing(4, k, rel, wake, start, end, rel + p, cfg.t0_ns))?;
+    }
+    Ok(())
+}
+
+fn controller_of(_c: &CmtCommand) -> Option<Controller> {
+    None
+}
+
+/// Percentiles of a sample (nearest rank).
+fn pct(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let i = ((p / 100.0) * v.len() as f64).ceil() as usize;
+    v[i.clamp(1, v.len()) - 1]
+}
+
+fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
+    let tel_s = bus.subscriber::<DetectTelemetry>(topics::TELEMETRY, topic_opts(256))?;
+    let ev_s = bus.subscriber::<Event>(topics::EVENTS, topic_opts(256))?;
+    let pl_s = bus.subscriber::<PlantState>(topics::PLANT, topic_opts(64))?;
+    let tim_s = bus.subscriber::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, topic_opts(16))?;
+    let info: RunInfo = run_info(sc);
+    let plant = info.plant;
+    let mut rec = Recorder::create(&cfg.out, info).map_err(|e| BusError(e.to_string()))?;
+    let mut tcsv = std::io::BufWriter::new(
+        std::fs::File::create(cfg.out.join("timing.csv")).map_err(|e| BusError(e.to_string()))?,
+    );
+    use std::io::Write;
+    let _ = writeln!(
+        tcsv,
+        "task,epoch,release_s,wake_latency_us,exec_us,response_us,deadline_miss,slip"
+    );
+    let ws = bus::waitset()?;
+    let _g = ws
+        .attach_notification(tel_s.listener())
+        .map_err(|e| BusError(format!("{e:?}")))?;
+    let table = Services::build(sc)
+        .map_err(|e| BusError(e.to_string()))?
+        .monitor
+        .detect
+        .table;
+    let mut tel: BTreeMap<u64, DetectTelemetry> = BTreeMap::new();
+    let mut pl: BTreeMap<u64, PlantState> = BTreeMap::new();
+    let mut vecs: BTreeMap<u64, VectorSet> = BTreeMap::new();
+    let mut stats: Vec<[Vec<f64>; 3]> = TASKS.iter().map(|_| [vec![], vec![], vec![]]).collect();
+    let mut misses = [0u64; 5];
+    let mut slips = [0u64; 5];
+    let mut next = 0u64;
+    let p = cfg.period_ns();
+    let give_up = cfg.release_ns(cfg.cycles) + 2_000_000_000 + 20 * p;
+    let mut terminate = false;
+    let io = |e: std::io::Error| BusError(e.to_string());
+    while next < cfg.cycles {
+        if bus::wait(&ws, Duration::from_nanos(p as u64))? == Wake::Terminate {
+            terminate = true;
+        }
+        tel_s.clear_wakeups();
+        while let Some(t) = tel_s.recv()? {
+            if t.header.epoch >= next {
+                tel.insert(t.header.epoch, t);
+            }
+        }
+        while let Some(s) = pl_s.recv()? {
+            pl.insert(s.header.epoch, s);
+        }
+        while let Some(v) = ivp_s.recv()? {
+            vecs.insert(v.header.epoch, v);
+        }
+        while let Some(e) = ev_s.recv()? {
+            rec.event(&e).map_err(io)?;
+            if e.kind == EventKind::DeadlineMiss.code() {
+                rec.count_deadline_miss(e.text.as_str().starts_with("avoidance"));
+            }
+        }
+        while let Some(t) = tim_s.recv()? {
+            let i = (t.task as usize).min(4);
+            let lat = (t.wake_ns - t.release_ns) as f64 / 1e3;
+            let exec = (t.end_ns - t.start_ns) as f64 / 1e3;
+            let resp = (t.end_ns - t.release_ns) as f64 / 1e3;
+            stats[i][0].push(lat);
+            stats[i][1].push(exec);
+            stats[i][2].push(resp);
+            if t.flags & 1 != 0 {
+                misses[i] += 1;
+            }
+            if t.flags & 2 != 0 {
+                slips[i] += 1;
+            }
+            let _ = writeln!(
+                tcsv,
+                "{},{},{},{lat},{exec},{resp},{},{}",
+                TASKS[i],
+                t.epoch,
+                t.release_ns as f64 / 1e9 * cfg.speed,
+                t.flags & 1,
+                (t.flags >> 1) & 1
+            );
+        }
+        let now = now_ns();
+        // write every row that is complete; mark gaps once a later cycle is complete and this one's
+        // grace (4 cycles after its release) has passed
+        loop {
+            if next >= cfg.cycles {
+                break;
+            }
+            let have_t = tel.contains_key(&next);
+            let have_p = !plant || pl.contains_key(&(next + 1));
+            let late = now > cfg.release_ns(next) + 4 * p;
+            if have_t && (have_p || late) {
+                let t = tel.remove(&next).unwrap_or_else(unreachable_tel);
+                let g = vecs
+                    .get(&next)
+                    .map(|v| crate::sim::geos(&table, v))
+                    .unwrap_or([None; MAX_CONSTRAINTS]);
+                rec.row(&t, pl.get(&(next + 1)), &g, false).map_err(io)?;
+                if t.request_released() {
+                    rec.count_avoid_cycle();
+                }
+            } else if !have_t && (late || terminate) {
+                rec.gap_row(next).map_err(io)?;
+            } else {
+                break;
+            }
+            pl.retain(|e, _| *e > next);
+            vecs.retain(|e, _| *e > next);
+            next += 1;
+        }
+        if now > give_up || (terminate && next >= cfg.cycles) {
+            break;
+        }
+    }
+    while next < cfg.cycles {
+        rec.gap_row(next).map_err(io)?;
+        next += 1;
+    }
+    let _ = tcsv.flush();
+    let mut timing = serde_json::Map::new();
+    for (i, name) in TASKS.iter().enumerate() {
+        let [l, e, r] = &mut stats[i];
+        let summ = |v: &mut Vec<f64>| json!({"p50": pct(v, 50.0), "p99": pct(v, 99.0), "p999": pct(v, 99.9), "max": pct(v, 100.0)});
+        timing.insert(
+            name.to_string(),
+            json!({"cycles": l.len(), "wake_latency_us": summ(l), "exec_us": summ(e), "response_us": summ(r),
+                   "misses": misses[i], "slips": slips[i]}),
+        );
+    }
+    rec.summary_extra("timing", Value::Object(timing));
+    let mut rt = serde_json::Map::new();
+    for s in SERVICES {
+        if let Ok(t) = std::fs::read_to_string(cfg.out.join(format!("rt_{s}.json"))) {
+            if let Ok(v) = serde_json::from_str::<Value>(&t) {
+                rt.insert(s.to_string(), v);
+            }
+        }
+    }
+    rec.summary_extra("realtime", Value::Object(rt));
+    rec.summary_extra("transport", json!("iceoryx2"));
+    rec.summary_extra("speed", json!(cfg.speed));
+    rec.summary_extra(
+        "detect_task_misses",
+        json!({"detect": misses[0] + slips[0], "avoid": misses[1]}),
+    );
+    let ok = rec.finish(&cfg.out).map_err(io)?;
+    std::fs::write(
+        cfg.out.join("recorder.done"),
+        if ok { "ok\n" } else { "violated\n" },
+    )
+    .map_err(io)?;
+    Ok(())
+}
+
+fn unreachable_tel() -> DetectTelemetry {
+    // only called when the map was just checked to hold the key
+    DetectTelemetry {
+        header: Header::default(),
+        cmd: CmtCommand::default(),
+        acm: AttitudeState::default(),
+        n_constraints: 0,
+        imminent_mask: 0,
+        names: [Name::EMPTY; MAX_CONSTRAINTS],
+        sep: [0.0; MAX_CONSTRAINTS],
+        tacc: [0.0; MAX_CONSTRAINTS],
+        controller: 0,
+        dynamic_violation: 0,
+        rate_ratio: 0.0,
+        accel_ratio: 0.0,
+    }
+}
+
+trait Released {
+    fn request_released(&self) -> bool;
+}
+
+impl Released for DetectTelemetry {
+    fn request_released(&self) -> bool {
+        self.cmd.flags & cmd_flags::ENGAGED != 0
+            && self.header.epoch.is_multiple_of(AVOID_PERIOD_CYCLES)
+    }
+}
+
+/// Options of `cmt run`.
+pub struct RunOpts {
+    pub speed: f64,
+    pub rt: RtOpts,
+    /// Restart a service that dies (default true).
+    pub restart: bool,
+}
+
+fn spawn(name: &str, dir: &Path) -> std::io::Result<Child> {
+    let exe = std::env::current_exe()?;
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join(format!("{name}.log")))?;
+    Command::new(exe)
+        .args(["service", name, "--run"])
+        .arg(dir)
+        .stdin(std::process::Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+}
+
+fn write_processes(dir: &Path, kids: &BTreeMap<String, Child>) {
+    let mut m = serde_json::Map::new();
+    m.insert("supervisor".into(), json!(std::process::id()));
+    for (n, c) in kids {
+        m.insert(n.clone(), json!(c.id()));
+    }
+    let tmp = dir.join("processes.json.tmp");
+    if std::fs::write(&tmp, Value::Object(m).to_string() + "\n").is_ok() {
+        let _ = std::fs::rename(&tmp, dir.join("processes.json"));
+    }
+}
+
+/// Is the process stopped (SIGSTOP)? From /proc.
+fn is_stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| {
+            s.rsplit(')')
+                .next()
+                .map(|r| r.trim_start().starts_with('T'))
+        })
+        .unwrap_or(false)
+}
+
+/// The supervisor: `cmt run SCENARIO --out DIR`. Returns the process exit code (0, 1, 2, 3).
+pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, String> {
+    let sc = Scenario::load(scenario).map_err(|e| format!("bad input: {e}"))?;
+    Services::build(&sc).map_err(|e| format!("bad input: {e}"))?;
+    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
+    for f in [
+        "recorder.done",
+        "summary.json",
+        "telemetry.csv",
+        "events.jsonl",
+        "timing.csv",
+    ] {
+        let _ = std::fs::remove_file(out.join(f));
+    }
+    let out = std::fs::canonicalize(out).map_err(|e| e.to_string())?;
+    let scenario = std::fs::canonicalize(scenario).map_err(|e| e.to_string())?;
+    std::fs::write(out.join("scenario.toml"), &sc.source).map_err(|e| e.to_string())?;
+    let run_id = format!("{:x}{:x}", std::process::id(), now_ns() & 0xffff_ffff);
+    // leftovers of crashed earlier runs (their root paths) are removed when no process holds them
+    cleanup_stale_runs();
+    let cfg = RunConfig {
+        run_id: run_id.clone(),
+        scenario,
+        out: out.clone(),
+        t0_ns: now_ns() + 1_500_000_000,
+        speed: opts.speed,
+        cycles: cycles(&sc),
+        rt: opts.rt,
+    };
+    std::fs::write(out.join("run.json"), cfg.to_json().to_string()).map_err(|e| e.to_string())?;
+    let bus = Bus::open(&run_id, "supervisor").map_err(|e| e.to_string())?;
+    let gnd_p = bus
+        .publisher::<GroundCommand>(
+            topics::GROUND,
+            TopicOpts {
+                history: 0,
+                buffer: 64,
+            },
+        )
+        .map_err(|e| e.to_string())?;
+    let ev_p = bus
+        .publisher::<Event>(topics::EVENTS, topic_opts(256))
+        .map_err(|e| e.to_string())?;
+    let mut kids: BTreeMap<String, Child> = BTreeMap::new();
+    for s in SERVICES {
+        let c = spawn(s, &out).map_err(|e| format!("cannot start {s}: {e}"))?;
+        kids.insert(s.to_string(), c);
+    }
+    write_processes(&out, &kids);
+    // scenario-timed ground commands: each goes out two cycles before the epoch it executes at
+    let mut sched: Vec<(u64, GroundCommand)> = sc
+        .ground
+        .iter()
+        .enumerate()
+        .map(|(i, g)| {
+            let e = (g.t_s / DETECT_PERIOD_S - 1e-9).ceil().max(0.0) as u64;
+            let mut c = g.cmd;
+            c.seq = i as u64 + 1;
+            c.exec_epoch = e;
+            (e, c)
+        })
+        .collect();
+    sched.reverse();
+    let end = cfg.release_ns(cfg.cycles) + 2 * cfg.period_ns();
+    let hard_end = end + 10_000_000_000;
+    let mut last_cleanup = 0i64;
+    let mut stopped: BTreeMap<String, bool> = BTreeMap::new();
+    loop {
+        let now = now_ns();
+        while let Some((e, c)) = sched.last().copied() {
+            // well ahead of its epoch (detection holds it until then): four cycles or 200 ms
+            let lead = (4 * cfg.period_ns()).max(200_000_000);
+            if now >= cfg.release_ns(e) - lead {
+                let _ = gnd_p.send(c);
+                sched.pop();
+            } else {
+                break;
+            }
+        }
+        let mut changed = false;
+        for (name, child) in kids.iter_mut() {
+            if let Ok(Some(status)) = child.try_wait() {
+                let finished =
+                    now >= end || (name == "recorder" && out.join("recorder.done").exists());
+                if finished || !opts.restart {
+                    continue;
+                }
+                let k = cfg.current_epoch();
+                let _ = ev_p.send(Event::new(
+                    k,
+                    Severity::WarningHi,
+                    EventKind::Fault,
+                    &format!(
+                        "process {name} (pid {}) died ({status}); restarting",
+                        child.id()
+                    ),
+                ));
+                bus.cleanup_dead_nodes();
+                if let Ok(c) = spawn(name, &out) {
+                    *child = c;
+                    changed = true;
+                }
+            } else {
+                let st = is_stopped(child.id());
+                let was = stopped.insert(name.clone(), st).unwrap_or(false);
+                if st != was {
+                    let _ = ev_p.send(Event::new(
+                        cfg.current_epoch(),
+                        if st {
+                            Severity::WarningHi
+                        } else {
+                            Severity::ActivityHi
+                        },
+                        EventKind::Fault,
+                        &format!(
+                            "process {name} (pid {}) {}",
+                            child.id(),
+                            if st { "stopped" } else { "continued" }
+                        ),
+                    ));
+                }
+            }
+        }
+        if changed {
+            write_processes(&out, &kids);
+        }
+        if now - last_cleanup > 500_000_000 {
+            let (n, _) = bus.cleanup_dead_nodes();
+            if n > 0 {
+                let _ = ev_p.send(Event::new(
+                    cfg.current_epoch(),
+                    Severity::ActivityLo,
+                    EventKind::Info,
+                    &format!("dead-node cleanup removed {n} node(s)"),
+                ));
+            }
+            last_cleanup = now;
+        }
+        let rec_done = out.join("recorder.done").exists();
+        if (now >= end && rec_done) || now >= hard_end {
+            break;
+        }
+        if !sleep_until(&bus, now + 10_000_000) {
+            break;
+        }
+    }
+    for (_, c) in kids.iter_mut() {
+        // SAFETY: kill on our own child's pid.
+        unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    }
+    let t_kill = now_ns() + 3_000_000_000;
+    for (_, c) in kids.iter_mut() {
+        loop {
+            if c.try_wait().ok().flatten().is_some() {
+                break;
+            }
+            if now_ns() > t_kill {
+                let _ = c.kill();
+                let _ = c.wait();
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+    drop(gnd_p);
+    drop(ev_p);
+    drop(bus);
+    Bus::remove_run_files(&run_id);
+    let done = std::fs::read_to_string(out.join("recorder.done")).unwrap_or_default();
+    if done.is_empty() {
+        return Err("the recorder did not finish the run directory".into());
+    }
+    Ok(done.trim() == "ok")
+}
+
+/// Remove root paths of earlier runs whose supervisor is gone.
+fn cleanup_stale_runs() {
+    let Ok(rd) = std::fs::read_dir("/tmp/cmt-iox2") else {
+        return;
+    };
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        // run ids start with the supervisor pid in hex, followed by 8 hex digits of the clock
+        if name.len() <= 8 {
+            continue;
+        }
+        let Ok(pid) = u32::from_str_radix(&name[..name.len() - 8], 16) else {
+            continue;
+        };
+        if !Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
+/// `cmt ground DIR COMMAND…`: send a ground command to the live run and wait for the reply.
+pub fn ground(dir: &Path, words: &[String]) -> Result<(bool, String), String> {
+    let refs: Vec<&str> = words.iter().map(String::as_str).collect();
+    let mut cmd = crate::ground::parse_ground(&refs).map_err(|e| format!("bad input: {e}"))?;
+    let cfg = RunConfig::load(dir).map_err(|e| format!("bad input: {e}"))?;
+    let bus = Bus::open(&cfg.run_id, &format!("ground-{}", std::process::id()))
+        .map_err(|e| e.to_string())?;
+    let rep = bus
+        .subscriber::<GroundReply>(
+            topics::GROUND_REPLY,
+            TopicOpts {
+                history: 0,
+                buffer: 64,
+            },
+        )
+        .map_err(|e| e.to_string())?;
+    let p = bus
+        .publisher::<GroundCommand>(
+            topics::GROUND,
+            TopicOpts {
+                history: 0,
+                buffer: 64,
+            },
+        )
+        .map_err(|e| e.to_string())?;
+    cmd.seq = ((std::process::id() as u64) << 32) | (now_ns() as u64 & 0xffff_ffff);
+    cmd.exec_epoch = 0;
+    // give the new ports a moment to connect, then send
+    std::thread::sleep(Duration::from_millis(50));
+    p.send(cmd).map_err(|e| e.to_string())?;
+    let deadline = now_ns() + 5_000_000_000 + (2.0 * DETECT_PERIOD_S * 1e9 / cfg.speed) as i64;
+    while now_ns() < deadline {
+        while let Ok(Some(r)) = rep.recv() {
+            if r.seq == cmd.seq {
+                return Ok((r.accepted == 1, r.reason.as_str().to_string()));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Err("no reply from the constraint monitor (is the run live?)".into())
+}

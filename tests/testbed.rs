@@ -1,0 +1,271 @@
+//! The multi-process testbed (`cmt run`) end to end: identical to `cmt sim` when no deadline is missed,
+//! parallel runs do not collide, a killed service is restarted, a stopped one is reported, ground
+//! commands on a live run are accepted or rejected with the table unchanged.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command};
+use std::time::{Duration, Instant};
+
+/// The runs are timing-sensitive: one at a time (the parallel test runs its two runs itself).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_cmt")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn sim(scenario: &str, out: &Path) {
+    let st = Command::new(bin())
+        .args(["sim", scenario, "--out"])
+        .arg(out)
+        .current_dir(root())
+        .status()
+        .unwrap();
+    assert!(st.success());
+}
+
+fn start_run(scenario: &str, out: &Path, speed: &str) -> Child {
+    Command::new(bin())
+        .args(["run", scenario, "--speed", speed, "--out"])
+        .arg(out)
+        .current_dir(root())
+        .spawn()
+        .unwrap()
+}
+
+fn summary(dir: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// The CMT command columns and the mode of every row.
+fn command_columns(dir: &Path) -> Vec<Vec<String>> {
+    let text = std::fs::read_to_string(dir.join("telemetry.csv")).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let idx: Vec<usize> = head
+        .iter()
+        .enumerate()
+        .filter(|(_, h)| **h == "mode" || h.starts_with("cmt_"))
+        .map(|(i, _)| i)
+        .collect();
+    assert_eq!(idx.len(), 11);
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            idx.iter().map(|&i| f[i].to_string()).collect()
+        })
+        .collect()
+}
+
+fn misses(s: &Value) -> u64 {
+    s["deadline_misses"]["detect"].as_u64().unwrap()
+        + s["deadline_misses"]["avoid"].as_u64().unwrap()
+}
+
+fn pids(dir: &Path) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        if let Ok(t) = std::fs::read_to_string(dir.join("processes.json")) {
+            if let Ok(v) = serde_json::from_str::<Value>(&t) {
+                return v;
+            }
+        }
+        assert!(Instant::now() < deadline, "no processes.json");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn signal(pid: u64, sig: &str) {
+    let st = Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+}
+
+#[test]
+fn run_equals_sim_at_speed_20() {
+    let _g = serial();
+    for sc in [
+        "tests/data/short_cone.toml",
+        "tests/data/short_dynamic.toml",
+    ] {
+        let name = Path::new(sc)
+            .file_stem()
+            .unwrap()
+            .to_string_lossy()
+            .to_string();
+        let (s_dir, r_dir) = (
+            tmp(&format!("eq-sim-{name}")),
+            tmp(&format!("eq-run-{name}")),
+        );
+        sim(sc, &s_dir);
+        let st = start_run(sc, &r_dir, "20").wait().unwrap();
+        assert_eq!(st.code(), Some(0), "{sc}: cmt run failed");
+        let s = summary(&r_dir);
+        assert_eq!(misses(&s), 0, "{sc}: deadline misses {s:#}");
+        assert_eq!(s["cycles"]["gaps"], 0);
+        assert_eq!(
+            command_columns(&s_dir),
+            command_columns(&r_dir),
+            "{sc}: run and sim differ"
+        );
+        // timing is reported for both tasks
+        for t in ["detect", "avoid"] {
+            assert!(
+                s["timing"][t]["cycles"].as_u64().unwrap() > 0,
+                "{t}: no timing"
+            );
+            assert!(s["timing"][t]["response_us"]["p99"].as_f64().unwrap() > 0.0);
+        }
+        assert!(r_dir.join("timing.csv").exists());
+    }
+}
+
+#[test]
+fn parallel_runs_do_not_collide() {
+    let _g = serial();
+    let sc = "tests/data/short_dynamic.toml";
+    let s_dir = tmp("par-sim");
+    sim(sc, &s_dir);
+    let dirs: Vec<PathBuf> = (0..2).map(|i| tmp(&format!("par-run-{i}"))).collect();
+    let mut kids: Vec<Child> = dirs.iter().map(|d| start_run(sc, d, "10")).collect();
+    for k in kids.iter_mut() {
+        assert_eq!(k.wait().unwrap().code(), Some(0));
+    }
+    let want = command_columns(&s_dir);
+    for d in &dirs {
+        let s = summary(d);
+        if misses(&s) == 0 {
+            assert_eq!(
+                command_columns(d),
+                want,
+                "{}: differs from sim",
+                d.display()
+            );
+        }
+        assert_eq!(s["properties_ok"], true);
+        // each run saw only its own services: exactly one row per cycle
+        assert_eq!(s["cycles"]["rows"], 1600);
+    }
+    let r0 = std::fs::read_to_string(dirs[0].join("run.json")).unwrap();
+    let r1 = std::fs::read_to_string(dirs[1].join("run.json")).unwrap();
+    let id = |t: &str| serde_json::from_str::<Value>(t).unwrap()["run_id"].clone();
+    assert_ne!(id(&r0), id(&r1));
+}
+
+#[test]
+fn live_run_faults_and_ground_commands() {
+    let _g = serial();
+    let sc = "tests/data/short_cone.toml";
+    let dir = tmp("live");
+    let mut run = start_run(sc, &dir, "10");
+    let p0 = pids(&dir);
+    // past the scenario's own ground commands (t = 20 s and 21 s at 10x, after 1.5 s of start-up)
+    std::thread::sleep(Duration::from_secs(4));
+    // ground commands: accepted, then a duplicate rejected, then an unknown vector rejected
+    let g = |args: &[&str]| {
+        Command::new(bin())
+            .arg("ground")
+            .arg(&dir)
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let ok = g(&[
+        "add",
+        "live",
+        "celestial=C1",
+        "body=X",
+        "half_angle_deg=5",
+        "type=DETECT",
+    ]);
+    let ok_text = String::from_utf8_lossy(&ok.stdout).to_string();
+    assert_eq!(ok.status.code(), Some(0), "{ok_text}");
+    assert!(ok_text.contains("accepted"));
+    let dup = g(&["add", "live", "celestial=C1", "body=X", "half_angle_deg=7"]);
+    assert_eq!(dup.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&dup.stdout).contains("already exists"));
+    let unk = g(&[
+        "add",
+        "other",
+        "celestial=MOON",
+        "body=X",
+        "half_angle_deg=7",
+    ]);
+    assert_eq!(unk.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&unk.stdout).contains("MOON"));
+    // the table is unchanged by the rejections: removing `live` reports the same count as before it
+    let rm = g(&["remove", "live"]);
+    let rm_text = String::from_utf8_lossy(&rm.stdout).to_string();
+    assert_eq!(rm.status.code(), Some(0), "{rm_text}");
+    let count = |t: &str| -> usize {
+        t.split('(')
+            .nth(1)
+            .and_then(|x| x.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or(usize::MAX)
+    };
+    assert_eq!(
+        count(&rm_text) + 1,
+        count(&ok_text),
+        "{ok_text} / {rm_text}"
+    );
+    // SIGSTOP/SIGCONT of the plant: reported, the others keep running
+    let plant = p0["plant"].as_u64().unwrap();
+    signal(plant, "-STOP");
+    std::thread::sleep(Duration::from_millis(1500));
+    signal(plant, "-CONT");
+    // SIGKILL of avoidance: restarted, processes.json updated
+    let avoid = p0["avoid"].as_u64().unwrap();
+    signal(avoid, "-KILL");
+    let t = Instant::now();
+    loop {
+        let p = pids(&dir);
+        if p["avoid"].as_u64() != Some(avoid) {
+            break;
+        }
+        assert!(t.elapsed() < Duration::from_secs(5), "avoid not restarted");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let st = run.wait().unwrap();
+    assert_eq!(st.code(), Some(0), "run failed after the faults");
+    let ev = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
+    assert!(
+        ev.contains("plant") && ev.contains("stopped") && ev.contains("continued"),
+        "stop not reported"
+    );
+    assert!(
+        ev.contains("process avoid") && ev.contains("restarting"),
+        "restart not reported"
+    );
+    let s = summary(&dir);
+    assert_eq!(s["properties_ok"], true);
+    // every cycle has its row; a cycle detection had to skip (woke more than a period late on this
+    // shared machine) is a marked gap row, never a missing one
+    assert_eq!(s["cycles"]["rows"], 2400);
+    assert!(
+        s["cycles"]["gaps"].as_u64().unwrap() <= 48,
+        "{:#}",
+        s["cycles"]
+    );
+    let log = std::fs::read_to_string(dir.join("avoid.log")).unwrap_or_default();
+    assert!(
+        !log.to_lowercase().contains("stale"),
+        "stale-resource errors: {log}"
+    );
+}
