@@ -42,6 +42,8 @@ pub mod topics {
     pub const GROUND_REPLY: &str = "cmt/ground_reply";
     pub const TIMING: &str = "cmt/timing";
     pub const CHECKPOINT: &str = "cmt/detect_checkpoint";
+    /// The supervisor's copy of the latest checkpoint (it outlives a killed detection's publisher).
+    pub const CHECKPOINT_STORE: &str = "cmt/detect_checkpoint_store";
 }
 
 /// Root path of a run's iceoryx2 resources.
@@ -75,6 +77,9 @@ impl Default for TopicOpts {
 impl Bus {
     /// Join run `run_id` as node `name`.
     pub fn open(run_id: &str, name: &str) -> Result<Bus, BusError> {
+        // iceoryx2's own warnings (no config file, races while cleaning a dead node's files) are noise
+        // here: our processes report what matters as events
+        set_log_level(LogLevel::Error);
         let mut config = Config::global_config().clone();
         let prefix = format!("cmt_{run_id}_");
         config.global.prefix = FileName::new(prefix.as_bytes()).map_err(err("run prefix"))?;

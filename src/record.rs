@@ -6,7 +6,7 @@
 //! detection telemetry never arrived is written as a `GAP` row so nothing is silently lost.
 
 use cmt_core::geom::Geo;
-use cmt_math::{angle_between, propagate, rot, to_body, v3, Ellipsoid};
+use cmt_math::{angle_between, arr, propagate, propagate_n, quat, rot, to_body, v3, Ellipsoid};
 use ipc_types::{
     ConstraintType, Controller, DetectTelemetry, Event, EventKind, Limits, Mode, PlantState,
     Severity, DETECT_PERIOD_S,
@@ -71,6 +71,7 @@ pub struct Recorder {
     deadline_misses: [u64; 2],
     line: String,
     extra: Map<String, Value>,
+    last_tel: Option<DetectTelemetry>,
 }
 
 /// Keep sub-sampling between rows for hard cones closer than this to their edge, rad.
@@ -131,6 +132,7 @@ impl Recorder {
             deadline_misses: [0, 0],
             line: String::with_capacity(1024),
             extra: Map::new(),
+            last_tel: None,
         })
     }
 
@@ -191,8 +193,22 @@ impl Recorder {
         geos: &[Option<Geo>],
         avoid_active: bool,
     ) -> std::io::Result<()> {
+        self.last_tel = Some(*tel);
+        self.write_row(tel, plant, geos, avoid_active, false)
+    }
+
+    fn write_row(
+        &mut self,
+        tel: &DetectTelemetry,
+        plant: Option<&PlantState>,
+        geos: &[Option<Geo>],
+        avoid_active: bool,
+        gap: bool,
+    ) -> std::io::Result<()> {
         self.rows += 1;
-        self.detect_cycles += 1;
+        if !gap {
+            self.detect_cycles += 1;
+        }
         let t = tel.header.t;
         self.last_t = t;
         let s = &tel.cmd.state;
@@ -260,13 +276,14 @@ impl Recorder {
         let set = self.info.limits.set(ctrl);
         let _ = write!(
             l,
-            ",{},{},{},{},{},{},0",
+            ",{},{},{},{},{},{},{}",
             tel.cmd.flags,
             ctrl.as_str(),
             tel.rate_ratio,
             tel.accel_ratio,
             tel.imminent_mask,
-            tel.dynamic_violation
+            tel.dynamic_violation,
+            gap as u8
         );
         writeln!(self.tel, "{l}")?;
         let _ = set;
@@ -299,18 +316,35 @@ impl Recorder {
         Ok(())
     }
 
-    /// A cycle with no detection telemetry (the recorder of `cmt run` saw a sequence gap).
-    pub fn gap_row(&mut self, epoch: u64) -> std::io::Result<()> {
-        self.rows += 1;
+    /// A cycle with no detection telemetry (detection skipped it, or its telemetry never arrived): the row
+    /// shows what the controller flew — the last command extrapolated with its own acceleration, as the
+    /// controller does — in the last mode, flagged `INPUT_SUBSTITUTED` and with `gap` = 1, so nothing is
+    /// lost and nothing is invented silently.
+    pub fn gap_row(&mut self, epoch: u64, plant: Option<&PlantState>) -> std::io::Result<()> {
         self.gaps += 1;
-        let t = epoch as f64 * DETECT_PERIOD_S;
-        let ncols = 2 + 20 + 2 * self.info.columns.len() + if self.info.plant { 8 } else { 0 } + 6;
-        let mut l = format!("{t},GAP");
-        for _ in 2..ncols {
-            l.push(',');
+        let Some(mut t) = self.last_tel else {
+            // nothing to extrapolate from: the start of the run never arrived; an all-empty row
+            self.rows += 1;
+            let t = epoch as f64 * DETECT_PERIOD_S;
+            let ncols =
+                2 + 20 + 2 * self.info.columns.len() + if self.info.plant { 8 } else { 0 } + 6;
+            let mut l = format!("{t},PASS");
+            for _ in 2..ncols {
+                l.push(',');
+            }
+            l.push_str(",1");
+            return writeln!(self.tel, "{l}");
+        };
+        let dt = (epoch as f64 - t.header.epoch as f64) * DETECT_PERIOD_S;
+        for s in [&mut t.cmd.state, &mut t.acm] {
+            let (r, w) = propagate_n(&rot(&s.q), &v3(&s.w), &v3(&s.a), dt, 2);
+            s.q = quat(&r);
+            s.w = arr(&w);
         }
-        l.push_str(",1");
-        writeln!(self.tel, "{l}")
+        t.header = ipc_types::Header::new(epoch, t.header.seq);
+        t.cmd.header = t.header;
+        t.cmd.flags |= ipc_types::cmd_flags::INPUT_SUBSTITUTED;
+        self.write_row(&t, plant, &[], false, true)
     }
 
     /// Finish: flush files and write summary.json. Returns whether SPEC §8 properties held.

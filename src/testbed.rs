@@ -7,7 +7,7 @@
 //! |---|---|---|---|
 //! | `acm` | release `k` | — | `cmt/acm` (epoch k) |
 //! | `ivp` | release `k` | — | `cmt/ivp` (epoch k) |
-//! | `detect` | release `k`, then ACM + IVP of epoch k (input deadline `k·P + P/2`) | acm, ivp, ground, avoid results | `cmt/command`, `cmt/telemetry`, `cmt/events`, `cmt/ground_reply`, every 16th cycle while engaged `cmt/avoid_request` |
+//! | `detect` | release `k`, then ACM + IVP of epoch k (input deadline `k·P + 0.6P`) | acm, ivp, ground, avoid results | `cmt/command`, `cmt/telemetry`, `cmt/events`, `cmt/ground_reply`, every 16th cycle while engaged `cmt/avoid_request` |
 //! | `avoid` | an avoidance request (released at `16j`) | avoid request | `cmt/avoid_result` (due at `16(j+1)`, deadline = that release) |
 //! | `plant` | detection's command of epoch k (deadline `k·P + 0.9P`, else extrapolate) | command | `cmt/plant` |
 //! | `recorder` | any of the above | telemetry, events, plant, timing, ivp | the run directory |
@@ -227,11 +227,39 @@ fn timing(
         epoch: k,
         task: task as u32,
         flags: (end > deadline) as u32,
+        dropped: 0,
+        _pad: 0,
         release_ns: rel - t0,
         wake_ns: wake - t0,
         start_ns: start - t0,
         end_ns: end - t0,
         deadline_ns: deadline - t0,
+    }
+}
+
+/// Counts messages lost on a link from the publisher's sequence numbers.
+#[derive(Default)]
+struct SeqGaps {
+    last: Option<u64>,
+    lost: u64,
+}
+
+impl SeqGaps {
+    fn see(&mut self, seq: u64) {
+        if let Some(l) = self.last {
+            if seq > l + 1 {
+                self.lost += seq - l - 1;
+            }
+        }
+        if self.last.is_none_or(|l| seq > l) {
+            self.last = Some(seq);
+        }
+    }
+
+    fn take(&mut self) -> u32 {
+        let n = self.lost.min(u32::MAX as u64) as u32;
+        self.lost = 0;
+        n
     }
 }
 
@@ -308,6 +336,32 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
 fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
     let mut det = sv.monitor.detect;
+    // a restarted detection resumes from the last checkpoint its predecessor published
+    let cp_p = bus.publisher::<DetectCheckpoint>(topics::CHECKPOINT, topic_opts(2))?;
+    let mut resumed = None;
+    if cfg.current_epoch() > 0 {
+        // started mid-run: wait briefly for the supervisor's copy of the last checkpoint
+        if let Ok(cp_s) =
+            bus.subscriber::<DetectCheckpoint>(topics::CHECKPOINT_STORE, topic_opts(2))
+        {
+            let until = now_ns() + 300_000_000;
+            while resumed.is_none() && now_ns() < until {
+                while let Ok(Some(cp)) = cp_s.recv() {
+                    resumed = Some(cp);
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+    }
+    if let Some(cp) = resumed {
+        match cmt_core::Detection::restore(&cp, sv.acm.command_at(0.0)) {
+            Ok(d) => det = d,
+            Err(e) => eprintln!(
+                "detect: checkpoint of epoch {} refused ({e}); starting fresh",
+                cp.header.epoch
+            ),
+        }
+    }
     let acm_s = bus.subscriber::<AcmCommand>(topics::ACM, topic_opts(16))?;
     let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, topic_opts(16))?;
     let res_s = bus.subscriber::<AvoidResult>(topics::AVOID_RESULT, topic_opts(8))?;
@@ -342,7 +396,28 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
     let mut ivp_buf: BTreeMap<u64, VectorSet> = BTreeMap::new();
     let mut ground: Vec<GroundCommand> = Vec::new();
     let mut result: Option<AvoidResult> = None;
+    let (mut acm_gaps, mut ivp_gaps) = (SeqGaps::default(), SeqGaps::default());
     let mut k = cfg.current_epoch();
+    if resumed.is_none() && k > 0 {
+        ev_p.send(Event::new(
+            k,
+            Severity::WarningHi,
+            EventKind::Fault,
+            "detection started mid-run without a checkpoint: state reset to the scenario's",
+        ))?;
+    }
+    if let Some(cp) = resumed {
+        ev_p.send(Event::new(
+            k,
+            Severity::WarningHi,
+            EventKind::Fault,
+            &format!(
+                "detection restarted: resumed from its checkpoint of epoch {} ({} cycles lost)",
+                cp.header.epoch,
+                k.saturating_sub(cp.header.epoch + 1)
+            ),
+        ))?;
+    }
     while k < cfg.cycles {
         let rel = cfg.release_ns(k);
         if !sleep_until(bus, rel) {
@@ -370,16 +445,18 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             continue;
         }
         // wait for ACM and IVP of epoch k, until the input deadline
-        let input_deadline = rel + p / 2;
+        let input_deadline = rel + p * 6 / 10;
         loop {
             acm_s.clear_wakeups();
             ivp_s.clear_wakeups();
             while let Some(m) = acm_s.recv()? {
+                acm_gaps.see(m.header.seq);
                 if m.header.epoch >= k {
                     acm_buf.insert(m.header.epoch, m);
                 }
             }
             while let Some(m) = ivp_s.recv()? {
+                ivp_gaps.see(m.header.seq);
                 if m.header.epoch >= k {
                     ivp_buf.insert(m.header.epoch, m);
                 }
@@ -434,8 +511,14 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
         for r in &o.replies {
             rep_p.send(*r)?;
         }
+        cp_p.send(det.checkpoint())?;
         let end = now_ns();
-        tim.send(timing(0, k, rel, wake, start, end, rel + p, cfg.t0_ns))?;
+        let late_inputs = (acm.is_none() || vec.is_none()) as u32;
+        tim.send(TimingRecord {
+            flags: ((end > rel + p) as u32) | (late_inputs << 2),
+            dropped: acm_gaps.take() + ivp_gaps.take(),
+            ..timing(0, k, rel, wake, start, end, rel + p, cfg.t0_ns)
+        })?;
         k += 1;
     }
     Ok(())
@@ -544,6 +627,7 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
     let p = cfg.period_ns();
     let mut buf: BTreeMap<u64, CmtCommand> = BTreeMap::new();
     let mut controller = Controller::try_from(sc.limits.active).unwrap_or(Controller::Rcs);
+    let mut gaps = SeqGaps::default();
     for k in cfg.current_epoch()..cfg.cycles {
         let rel = cfg.release_ns(k);
         if !sleep_until(bus, rel) {
@@ -554,6 +638,7 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
         loop {
             cmd_s.clear_wakeups();
             while let Some(c) = cmd_s.recv()? {
+                gaps.see(c.header.seq);
                 if c.header.epoch >= k {
                     buf.insert(c.header.epoch, c);
                 }
@@ -582,7 +667,10 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
         buf.retain(|e, _| *e > k);
         out.send(st)?;
         let end = now_ns();
-        tim.send(timing(4, k, rel, wake, start, end, rel + p, cfg.t0_ns))?;
+        tim.send(TimingRecord {
+            dropped: gaps.take(),
+            ..timing(4, k, rel, wake, start, end, rel + p, cfg.t0_ns)
+        })?;
     }
     Ok(())
 }
@@ -633,6 +721,8 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     let mut stats: Vec<[Vec<f64>; 3]> = TASKS.iter().map(|_| [vec![], vec![], vec![]]).collect();
     let mut misses = [0u64; 5];
     let mut slips = [0u64; 5];
+    let mut dropped = [0u64; 5];
+    let mut inputs_late = 0u64;
     let mut next = 0u64;
     let p = cfg.period_ns();
     let give_up = cfg.release_ns(cfg.cycles) + 2_000_000_000 + 20 * p;
@@ -674,6 +764,10 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
             if t.flags & 2 != 0 {
                 slips[i] += 1;
             }
+            dropped[i] += t.dropped as u64;
+            if t.flags & 4 != 0 {
+                inputs_late += 1;
+            }
             let _ = writeln!(
                 tcsv,
                 "{},{},{},{lat},{exec},{resp},{},{}",
@@ -705,7 +799,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
                     rec.count_avoid_cycle();
                 }
             } else if !have_t && (late || terminate) {
-                rec.gap_row(next).map_err(io)?;
+                rec.gap_row(next, pl.get(&(next + 1))).map_err(io)?;
             } else {
                 break;
             }
@@ -718,7 +812,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
         }
     }
     while next < cfg.cycles {
-        rec.gap_row(next).map_err(io)?;
+        rec.gap_row(next, pl.get(&(next + 1))).map_err(io)?;
         next += 1;
     }
     let _ = tcsv.flush();
@@ -729,7 +823,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
         timing.insert(
             name.to_string(),
             json!({"cycles": l.len(), "wake_latency_us": summ(l), "exec_us": summ(e), "response_us": summ(r),
-                   "misses": misses[i], "slips": slips[i]}),
+                   "misses": misses[i], "slips": slips[i], "inputs_dropped": dropped[i]}),
         );
     }
     rec.summary_extra("timing", Value::Object(timing));
@@ -743,6 +837,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     }
     rec.summary_extra("realtime", Value::Object(rt));
     rec.summary_extra("transport", json!("iceoryx2"));
+    rec.summary_extra("inputs_late", json!(inputs_late));
     rec.summary_extra("speed", json!(cfg.speed));
     rec.summary_extra(
         "detect_task_misses",
@@ -876,6 +971,13 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
     let ev_p = bus
         .publisher::<Event>(topics::EVENTS, topic_opts(256))
         .map_err(|e| e.to_string())?;
+    let cp_s = bus
+        .subscriber::<DetectCheckpoint>(topics::CHECKPOINT, topic_opts(4))
+        .map_err(|e| e.to_string())?;
+    let cp_store = bus
+        .publisher::<DetectCheckpoint>(topics::CHECKPOINT_STORE, topic_opts(2))
+        .map_err(|e| e.to_string())?;
+    let mut last_cp: Option<DetectCheckpoint> = None;
     let mut kids: BTreeMap<String, Child> = BTreeMap::new();
     for s in SERVICES {
         let c = spawn(s, &out).map_err(|e| format!("cannot start {s}: {e}"))?;
@@ -911,6 +1013,14 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
             } else {
                 break;
             }
+        }
+        // keep the latest detection checkpoint where a restarted detection finds it
+        // (re-sent every poll: iceoryx2 hands history to a new subscriber on the publisher's next send)
+        while let Ok(Some(cp)) = cp_s.recv() {
+            last_cp = Some(cp);
+        }
+        if let Some(cp) = &last_cp {
+            let _ = cp_store.send(*cp);
         }
         let mut changed = false;
         for (name, child) in kids.iter_mut() {

@@ -114,10 +114,24 @@ fn run_equals_sim_at_speed_20() {
             tmp(&format!("eq-run-{name}")),
         );
         sim(sc, &s_dir);
-        let st = start_run(sc, &r_dir, "20").wait().unwrap();
-        assert_eq!(st.code(), Some(0), "{sc}: cmt run failed");
-        let s = summary(&r_dir);
+        // the comparison holds for a run with no deadline missed and no input late; a shared machine
+        // can spoil one run, so one retry is allowed before the test fails
+        let mut s = Value::Null;
+        for attempt in 0..2 {
+            let _ = std::fs::remove_dir_all(&r_dir);
+            let st = start_run(sc, &r_dir, "20").wait().unwrap();
+            assert_eq!(st.code(), Some(0), "{sc}: cmt run failed");
+            s = summary(&r_dir);
+            if misses(&s) == 0 && s["inputs_late"] == 0 && s["cycles"]["gaps"] == 0 {
+                break;
+            }
+            eprintln!(
+                "{sc}: attempt {attempt} had misses or late inputs: {}",
+                s["deadline_misses"]
+            );
+        }
         assert_eq!(misses(&s), 0, "{sc}: deadline misses {s:#}");
+        assert_eq!(s["inputs_late"], 0, "{sc}: late inputs");
         assert_eq!(s["cycles"]["gaps"], 0);
         assert_eq!(
             command_columns(&s_dir),

@@ -810,6 +810,40 @@ pub struct DetectTelemetry {
     pub accel_ratio: f64,
 }
 
+/// Everything detection needs to resume after a restart, published every cycle (history 1) so a
+/// restarted detection process continues where the killed one stopped.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("cmt.DetectCheckpoint.v1")]
+#[repr(C)]
+pub struct DetectCheckpoint {
+    /// Epoch of the last cycle stepped.
+    pub header: Header,
+    pub n_constraints: u32,
+    /// [`Mode`] code.
+    pub mode: u32,
+    pub constraints: [ConstraintEntry; MAX_CONSTRAINTS],
+    pub runtime: [ConstraintRuntime; MAX_CONSTRAINTS],
+    /// Per constraint: bit 0 DETECT violation reported, bit 1 CMT attitude inside.
+    pub runtime_flags: [u32; MAX_CONSTRAINTS],
+    pub limits: Limits,
+    pub params: CmtParams,
+    /// Bit 0 engaged, 1 fallback, 2 `out` valid, 3 `next` valid, 4 `pending` valid, 5 dynamic reported,
+    /// 6 `last_acm` valid, 7 `last_vectors` valid.
+    pub flags: u32,
+    pub _pad: u32,
+    pub out: AttitudeState,
+    pub next_q: [f64; 4],
+    pub next_w: [f64; 3],
+    pub a_cmd: [f64; 3],
+    pub pending: u64,
+    pub away_s: f64,
+    pub seq: u64,
+    pub results_applied: u64,
+    pub fallbacks: u64,
+    pub last_acm: AcmCommand,
+    pub last_vectors: VectorSet,
+}
+
 /// An event (events.jsonl row).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("cmt.Event.v1")]
@@ -863,8 +897,12 @@ pub struct TimingRecord {
     pub epoch: u64,
     /// Task code: 0 detect, 1 avoid, 2 acm, 3 ivp, 4 plant.
     pub task: u32,
-    /// 1 when this cycle missed its deadline; 2 when it slipped (released while the last still ran).
+    /// Bit 0: this cycle missed its deadline; bit 1: it slipped (released while the last still ran, so
+    /// cycles were skipped); bit 2: an input of its epoch was late (substituted).
     pub flags: u32,
+    /// Messages lost on this task's inputs since its previous cycle (publisher sequence gaps).
+    pub dropped: u32,
+    pub _pad: u32,
     pub release_ns: i64,
     pub wake_ns: i64,
     pub start_ns: i64,

@@ -94,6 +94,8 @@ pub struct Detection {
     dyn_reported: bool,
     last_acm: Option<AcmCommand>,
     last_vectors: Option<VectorSet>,
+    /// Epoch of the last cycle stepped.
+    last_epoch: Option<u64>,
     seq: u64,
     initial: AttitudeState,
     /// Avoidance results applied, fallbacks taken.
@@ -128,6 +130,7 @@ impl Detection {
             dyn_reported: false,
             last_acm: None,
             last_vectors: None,
+            last_epoch: None,
             seq: 0,
             initial,
             results_applied: 0,
@@ -380,6 +383,30 @@ impl Detection {
         let prev_mode = self.mode;
         let mut state: Option<(Rot, Vec3)> = None;
         if self.engaged {
+            // cycles that were never stepped (a slip in the testbed, or a restart from a checkpoint):
+            // CMT's commanded path went on with the acceleration in force; a result due in between is lost
+            let missed = self
+                .last_epoch
+                .map_or(0, |l| k.saturating_sub(l + 1))
+                .min(1 << 20);
+            for _ in 0..missed {
+                if let Some((r, w)) = self.next {
+                    let (r2, w2, _, _) =
+                        step_limited(&r, &w, &self.a_cmd, DETECT_PERIOD_S, &rate_e, &accel_e);
+                    self.next = Some((r2, w2));
+                }
+            }
+            if self.pending.is_some_and(|p| p < k) {
+                self.pending = None;
+                self.fallback = true;
+                self.fallbacks += 1;
+                o.event(Event::new(
+                    k,
+                    Severity::WarningHi,
+                    EventKind::DeadlineMiss,
+                    "avoidance result due in a skipped cycle: fallback until the next result",
+                ));
+            }
             state = self.next;
             if self.pending == Some(k) {
                 self.pending = None;
@@ -586,6 +613,7 @@ impl Detection {
         tel.accel_ratio = accel_e.norm(&v3(&out.a));
         o.telemetry = tel;
         self.out = Some(out);
+        self.last_epoch = Some(k);
         let _ = t;
         o
     }
@@ -785,5 +813,123 @@ fn empty_telemetry() -> DetectTelemetry {
         dynamic_violation: 0,
         rate_ratio: 0.0,
         accel_ratio: 0.0,
+    }
+}
+
+impl Detection {
+    /// The state to resume from after a restart ([`Detection::restore`]).
+    pub fn checkpoint(&self) -> ipc_types::DetectCheckpoint {
+        use ipc_types::DetectCheckpoint;
+        let mut cp = DetectCheckpoint {
+            header: Header::new(self.last_epoch.unwrap_or(0), self.seq),
+            n_constraints: self.table.len() as u32,
+            mode: self.mode.code(),
+            constraints: [Default::default(); MAX_CONSTRAINTS],
+            runtime: [ConstraintRuntime::default(); MAX_CONSTRAINTS],
+            runtime_flags: [0; MAX_CONSTRAINTS],
+            limits: self.limits,
+            params: self.params,
+            flags: 0,
+            _pad: 0,
+            out: self.out.unwrap_or_default(),
+            next_q: self.next.map_or([0.0, 0.0, 0.0, 1.0], |(r, _)| quat(&r)),
+            next_w: self.next.map_or([0.0; 3], |(_, w)| arr(&w)),
+            a_cmd: arr(&self.a_cmd),
+            pending: self.pending.unwrap_or(0),
+            away_s: self.away_s,
+            seq: self.seq,
+            results_applied: self.results_applied,
+            fallbacks: self.fallbacks,
+            last_acm: self.last_acm.unwrap_or_default(),
+            last_vectors: self.last_vectors.unwrap_or_default(),
+        };
+        for (i, s) in self.table.slots().iter().enumerate() {
+            cp.constraints[i] = s.c.to_entry();
+            cp.runtime[i] = ConstraintRuntime {
+                tacc_cmt: s.rt.tacc_cmt,
+                tacc_pred: s.rt.tacc_pred,
+                imminent: s.rt.imminent as u32,
+                orientation: s.rt.orientation,
+            };
+            cp.runtime_flags[i] = s.rt.detect_reported as u32 | (s.rt.inside as u32) << 1;
+        }
+        let bits = [
+            self.engaged,
+            self.fallback,
+            self.out.is_some(),
+            self.next.is_some(),
+            self.pending.is_some(),
+            self.dyn_reported,
+            self.last_acm.is_some(),
+            self.last_vectors.is_some(),
+        ];
+        for (b, on) in bits.iter().enumerate() {
+            cp.flags |= (*on as u32) << b;
+        }
+        cp
+    }
+
+    /// Resume from a checkpoint. The checkpoint is validated like any message: a corrupt one is an error
+    /// and the caller starts fresh instead.
+    pub fn restore(
+        cp: &ipc_types::DetectCheckpoint,
+        initial: AttitudeState,
+    ) -> Result<Detection, String> {
+        crate::table::validate_limits(&cp.limits).map_err(|e| e.to_string())?;
+        let mut d = Detection::new(
+            DetectConfig {
+                table: Table::new(),
+                limits: cp.limits,
+                params: cp.params,
+            },
+            initial,
+        )
+        .map_err(|e| e.to_string())?;
+        let n = cp.n_constraints as usize;
+        if n > MAX_CONSTRAINTS {
+            return Err(format!("checkpoint has {n} constraints"));
+        }
+        // vector names are not re-checked here: the entries were validated when they were added
+        struct Any;
+        impl crate::table::VectorNames for Any {
+            fn has_inertial(&self, _: &str) -> bool {
+                true
+            }
+            fn has_body(&self, _: &str) -> bool {
+                true
+            }
+        }
+        for i in 0..n {
+            d.table
+                .add(&cp.constraints[i], &Any)
+                .map_err(|e| e.to_string())?;
+            let rt = &mut d.table.slots_mut()[i].rt;
+            rt.tacc_cmt = cp.runtime[i].tacc_cmt;
+            rt.tacc_pred = cp.runtime[i].tacc_pred;
+            rt.imminent = cp.runtime[i].imminent != 0;
+            rt.orientation = cp.runtime[i].orientation.signum();
+            rt.detect_reported = cp.runtime_flags[i] & 1 != 0;
+            rt.inside = cp.runtime_flags[i] & 2 != 0;
+        }
+        let bit = |b: u32| cp.flags & (1 << b) != 0;
+        cp.out
+            .validate("checkpoint command")
+            .map_err(|e| e.to_string())?;
+        d.mode = Mode::try_from(cp.mode).map_err(|e| e.to_string())?;
+        d.engaged = bit(0);
+        d.fallback = bit(1);
+        d.out = bit(2).then_some(cp.out);
+        d.next = bit(3).then(|| (rot(&cp.next_q), v3(&cp.next_w)));
+        d.a_cmd = v3(&cp.a_cmd);
+        d.pending = bit(4).then_some(cp.pending);
+        d.dyn_reported = bit(5);
+        d.last_acm = bit(6).then_some(cp.last_acm);
+        d.last_vectors = bit(7).then_some(cp.last_vectors);
+        d.away_s = cp.away_s;
+        d.seq = cp.seq;
+        d.results_applied = cp.results_applied;
+        d.fallbacks = cp.fallbacks;
+        d.last_epoch = Some(cp.header.epoch);
+        Ok(d)
     }
 }
