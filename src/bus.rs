@@ -42,6 +42,7 @@ pub mod topics {
     pub const GROUND_REPLY: &str = "cmt/ground_reply";
     pub const TIMING: &str = "cmt/timing";
     pub const CHECKPOINT: &str = "cmt/detect_checkpoint";
+    pub const FAULT: &str = "cmt/fault";
     /// The supervisor's copy of the latest checkpoint (it outlives a killed detection's publisher).
     pub const CHECKPOINT_STORE: &str = "cmt/detect_checkpoint_store";
 }

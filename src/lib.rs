@@ -1,6 +1,7 @@
 //! cmt: the Constraint Monitor testbed (scenario files, ground command syntax, the `cmt` CLI).
 
 pub mod bus;
+pub mod faults;
 pub mod ground;
 pub mod record;
 pub mod scenario;

@@ -67,6 +67,15 @@ enum Command {
         #[arg(required = true, num_args = 1.., allow_hyphen_values = true)]
         command: Vec<String>,
     },
+    /// Inject a fault into the live run writing DIR (kill, stop, overrun, drop, delay, duplicate,
+    /// reorder, corrupt, ivp-stale, ivp-jump, load, clear; see docs/FAULTS.md).
+    Fault {
+        /// Run directory of a live `cmt run`.
+        dir: PathBuf,
+        /// The fault, e.g. `kill avoid`, `drop acm 5`, `corrupt ivp nan 3`.
+        #[arg(required = true, num_args = 1.., allow_hyphen_values = true)]
+        fault: Vec<String>,
+    },
     /// One testbed service process (started by `cmt run`).
     #[command(hide = true)]
     Service {
@@ -131,6 +140,16 @@ fn main() -> ExitCode {
             },
         ),
         Command::Ground { dir, command } => ground(&dir, &command),
+        Command::Fault { dir, fault } => match cmt::testbed::fault(&dir, &fault) {
+            Ok(m) => {
+                println!("{m}");
+                Outcome::Ok
+            }
+            Err(e) if e.starts_with("bad input: ") => {
+                Outcome::BadInput(e["bad input: ".len()..].to_string())
+            }
+            Err(e) => Outcome::Internal(e),
+        },
         Command::Service { name, run } => return cmt::testbed::service_main(&name, &run),
     };
     match outcome {

@@ -72,6 +72,8 @@ pub struct Recorder {
     line: String,
     extra: Map<String, Value>,
     last_tel: Option<DetectTelemetry>,
+    transient_rows: u64,
+    max_rate_ratio_transient: f64,
 }
 
 /// Keep sub-sampling between rows for hard cones closer than this to their edge, rad.
@@ -133,6 +135,8 @@ impl Recorder {
             line: String::with_capacity(1024),
             extra: Map::new(),
             last_tel: None,
+            transient_rows: 0,
+            max_rate_ratio_transient: 0.0,
         })
     }
 
@@ -287,7 +291,14 @@ impl Recorder {
         );
         writeln!(self.tel, "{l}")?;
         let _ = set;
-        self.max_rate_ratio = self.max_rate_ratio.max(tel.rate_ratio);
+        if tel.cmd.flags & ipc_types::cmd_flags::LIMITS_TRANSIENT != 0 {
+            // the ellipsoids shrank under CMT (controller switch, resize): physically unavoidable while
+            // the rate is brought back inside; reported apart
+            self.transient_rows += 1;
+            self.max_rate_ratio_transient = self.max_rate_ratio_transient.max(tel.rate_ratio);
+        } else {
+            self.max_rate_ratio = self.max_rate_ratio.max(tel.rate_ratio);
+        }
         self.max_accel_ratio = self.max_accel_ratio.max(tel.accel_ratio);
         if mode == Mode::Pass && (s.q != a.q || s.w != a.w || s.a != a.a) {
             self.passthrough_mismatch += 1;
@@ -412,6 +423,10 @@ impl Recorder {
         m.insert("constraints".into(), Value::Object(cons));
         m.insert("max_rate_ratio".into(), json!(self.max_rate_ratio));
         m.insert("max_accel_ratio".into(), json!(self.max_accel_ratio));
+        m.insert(
+            "limits_transient".into(),
+            json!({"rows": self.transient_rows, "max_rate_ratio": self.max_rate_ratio_transient}),
+        );
         m.insert("rejoin_time_s".into(), json!(rejoin));
         m.insert("avoidance_intervals".into(), json!(self.intervals));
         m.insert(

@@ -63,6 +63,9 @@
 //! [`crate::ground`], checked for syntax and converted here; whether CMT accepts it is decided when it
 //! runs), optional `expect = "accept" | "reject"` (what the scenario's author expects CMT to answer).
 //! Commands are sorted by `t_s`, stably (same-time commands keep file order).
+//!
+//! `[[fault]]` (optional): `t_s` (s, 0 ≤ t_s ≤ duration_s) and `fault` (text in the syntax of
+//! [`crate::faults`], e.g. `"kill avoid"`, `"drop acm 5"`, `"corrupt ivp nan 3"`), sorted by `t_s`.
 
 use std::borrow::Cow;
 use std::fmt;
@@ -142,6 +145,15 @@ pub struct TimedGround {
     pub line: usize,
 }
 
+/// A fault to inject at a scenario time (`[[fault]]`: `t_s`, `fault` = text in the syntax of
+/// [`crate::faults`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimedFault {
+    pub t_s: f64,
+    pub text: String,
+    pub spec: crate::faults::FaultSpec,
+}
+
 /// A validated scenario, SI units (rad, rad/s, rad/s², s).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
@@ -163,6 +175,8 @@ pub struct Scenario {
     pub plant: Option<PlantSection>,
     /// Timed ground commands, sorted by time (stable).
     pub ground: Vec<TimedGround>,
+    /// The fault timeline, sorted by time (stable).
+    pub faults: Vec<TimedFault>,
     /// The text of the file, for copying into run directories.
     pub source: String,
 }
@@ -610,6 +624,7 @@ const ROOT_KEYS: &[&str] = &[
     "cmt",
     "plant",
     "ground_command",
+    "fault",
 ];
 
 fn parse(cx: &Cx) -> Res<Scenario> {
@@ -669,6 +684,10 @@ fn parse(cx: &Cx) -> Res<Scenario> {
         Some(v) => parse_ground_commands(cx, v, duration_s)?,
         None => Vec::new(),
     };
+    let faults = match top.get("fault") {
+        Some(v) => parse_faults(cx, v, duration_s)?,
+        None => Vec::new(),
+    };
     Ok(Scenario {
         name,
         duration_s,
@@ -681,8 +700,36 @@ fn parse(cx: &Cx) -> Res<Scenario> {
         params,
         plant,
         ground,
+        faults,
         source: cx.text.to_string(),
     })
+}
+
+fn parse_faults(cx: &Cx, v: &Val, duration_s: f64) -> Res<Vec<TimedFault>> {
+    let mut out = Vec::new();
+    for t in tables(cx, "fault", v)? {
+        t.allow(cx, &["t_s", "fault"], " in [[fault]]")?;
+        let tv = t.req(cx, "t_s")?;
+        let t_s = nonneg(cx, &t.path("t_s"), tv)?;
+        if t_s > duration_s {
+            return Err(cx.err(
+                &tv.span(),
+                &t.path("t_s"),
+                format!("{t_s} s is after the end of the scenario (duration_s = {duration_s})"),
+            ));
+        }
+        let fv = t.req(cx, "fault")?;
+        let text = string(cx, &t.path("fault"), fv)?;
+        let spec = crate::faults::parse_fault_str(text)
+            .map_err(|m| cx.err(&fv.span(), &t.path("fault"), m))?;
+        out.push(TimedFault {
+            t_s,
+            text: text.to_string(),
+            spec,
+        });
+    }
+    out.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+    Ok(out)
 }
 
 fn parse_limits(cx: &Cx, t: &Tab) -> Res<Limits> {

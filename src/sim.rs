@@ -5,6 +5,7 @@
 //! computes any request released at `k` (its result is held until its apply epoch) → the controller and
 //! plant consume detection's command for epoch `k` → the recorder writes the row.
 
+use crate::faults::LinkFaults;
 use crate::record::{Column, Recorder, RunInfo};
 use crate::scenario::{PlantSection, Scenario};
 use cmt_acm::Acm;
@@ -176,6 +177,27 @@ pub fn run_info(sc: &Scenario) -> RunInfo {
     }
 }
 
+/// The links of the chain, each with its publisher's faults.
+struct SimLinks {
+    acm: LinkFaults<ipc_types::AcmCommand>,
+    ivp: LinkFaults<VectorSet>,
+    cmd: LinkFaults<ipc_types::CmtCommand>,
+    req: LinkFaults<ipc_types::AvoidRequest>,
+    res: LinkFaults<ipc_types::AvoidResult>,
+}
+
+impl Default for SimLinks {
+    fn default() -> Self {
+        SimLinks {
+            acm: LinkFaults::new("acm"),
+            ivp: LinkFaults::new("ivp"),
+            cmd: LinkFaults::new("command"),
+            req: LinkFaults::new("avoid_request"),
+            res: LinkFaults::new("avoid_result"),
+        }
+    }
+}
+
 /// Run a scenario in one process and write the run directory.
 pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
     let mut sv = Services::build(sc)?;
@@ -185,6 +207,14 @@ pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
     let mut next_ground = 0usize;
     let mut unexpected = Vec::new();
     let mut pending_expect: Vec<(u64, Option<bool>, String)> = Vec::new();
+    let mut next_fault = 0usize;
+    let mut fl = SimLinks::default();
+    let mut ivp_faults = crate::faults::IvpFaults::default();
+    let mut acm_in = std::collections::BTreeMap::new();
+    let mut ivp_in = std::collections::BTreeMap::new();
+    let mut cmd_in = std::collections::BTreeMap::new();
+    let mut results: Vec<ipc_types::AvoidResult> = Vec::new();
+    let mut avoid_seq = 0u64;
     for k in 0..n {
         let t = k as f64 * DETECT_PERIOD_S;
         let mut due: heapless::Vec<GroundCommand, 8> = heapless::Vec::new();
@@ -198,12 +228,58 @@ pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
             pending_expect.push((cmd.seq, g.expect, g.text.clone()));
             next_ground += 1;
         }
-        let acm = sv.acm.step(k);
-        let vectors = sv.ivp.step(k);
-        let o = sv.monitor.step(k, Some(&acm), Some(&vectors), &due);
-        if o.request.is_some() {
-            rec.count_avoid_cycle();
+        // the fault timeline: link and IVP faults act here exactly as in the testbed's publishers
+        while next_fault < sc.faults.len() && sc.faults[next_fault].t_s <= t + 1e-9 {
+            let f = &sc.faults[next_fault].spec;
+            next_fault += 1;
+            let armed = f.kind.needs_processes()
+                || fl.acm.arm(f) | fl.ivp.arm(f) | fl.cmd.arm(f) | fl.req.arm(f) | fl.res.arm(f)
+                || ivp_faults.arm(f, k, &sv.ivp.vector_set(k, 0));
+            let text = if f.kind.needs_processes() {
+                format!(
+                    "fault {} not applicable in cmt sim (needs processes)",
+                    f.describe()
+                )
+            } else if armed {
+                format!("fault injected: {}", f.describe())
+            } else {
+                format!("fault {} concerns nothing in cmt sim", f.describe())
+            };
+            rec.event(&Event::new(k, Severity::WarningHi, EventKind::Fault, &text))?;
         }
+        for m in fl.acm.outgoing(sv.acm.step(k), k) {
+            if m.header.epoch >= k {
+                acm_in.insert(m.header.epoch, m);
+            }
+        }
+        let v = ivp_faults.apply(sv.ivp.step(k), k);
+        for m in fl.ivp.outgoing(v, k) {
+            if m.header.epoch >= k {
+                ivp_in.insert(m.header.epoch, m);
+            }
+        }
+        let acm = acm_in.remove(&k);
+        let vectors_in = ivp_in.remove(&k);
+        let due_result = results
+            .iter()
+            .rposition(|r| r.apply_epoch == k)
+            .map(|i| results[i]);
+        results.retain(|r| r.apply_epoch > k);
+        let o = sv.monitor.detect.step(&cmt_core::DetectInput {
+            epoch: k,
+            acm: acm.as_ref(),
+            vectors: vectors_in.as_ref(),
+            avoid: due_result.as_ref(),
+            ground: &due,
+        });
+        if let Some(req) = &o.request {
+            for r in fl.req.outgoing(*req, k) {
+                avoid_seq += 1;
+                let res = cmt_core::avoid::avoid(&r, avoid_seq);
+                results.extend(fl.res.outgoing(res, k));
+            }
+        }
+        let vectors = vectors_in.unwrap_or_else(|| sv.ivp.vector_set(k, 0));
         for r in &o.replies {
             if let Some(pos) = pending_expect.iter().position(|p| p.0 == r.seq) {
                 let (_, expect, text) = pending_expect.remove(pos);
@@ -223,10 +299,19 @@ pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
                 }
             }
         }
+        for c in fl.cmd.outgoing(o.cmd, k) {
+            if c.header.epoch >= k {
+                cmd_in.insert(c.header.epoch, c);
+            }
+        }
+        let cmd = cmd_in.remove(&k);
         let plant_state = sv.plant.as_mut().map(|p| {
             let ctrl =
                 Controller::try_from(sv.monitor.detect.limits.active).unwrap_or(Controller::Rcs);
-            p.step(&o.cmd, ctrl)
+            match &cmd {
+                Some(c) => p.step(c, ctrl),
+                None => p.step_missing(k),
+            }
         });
         let g = geos(&sv.monitor.detect.table, &vectors);
         rec.row(

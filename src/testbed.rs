@@ -263,6 +263,61 @@ impl SeqGaps {
     }
 }
 
+/// Faults addressed to this process: received on `cmt/fault`, handed out at their epoch.
+struct FaultInbox {
+    sub: bus::Subscriber<FaultCommand>,
+    pending: Vec<FaultCommand>,
+}
+
+impl FaultInbox {
+    fn new(bus: &Bus) -> Result<FaultInbox, BusError> {
+        Ok(FaultInbox {
+            sub: bus.subscriber::<FaultCommand>(
+                topics::FAULT,
+                TopicOpts {
+                    history: 0,
+                    buffer: 64,
+                },
+            )?,
+            pending: Vec::new(),
+        })
+    }
+
+    fn due(&mut self, k: u64) -> Vec<crate::faults::FaultSpec> {
+        while let Ok(Some(f)) = self.sub.recv() {
+            self.pending.push(f);
+        }
+        let (due, keep): (Vec<_>, Vec<_>) = self.pending.drain(..).partition(|f| f.exec_epoch <= k);
+        self.pending = keep;
+        due.iter()
+            .filter_map(crate::faults::FaultSpec::from_message)
+            .collect()
+    }
+}
+
+/// Injected compute delay ("overrun TASK MS CYCLES").
+#[derive(Default)]
+struct Overrun {
+    ms: f64,
+    left: u32,
+}
+
+impl Overrun {
+    fn arm(&mut self, f: &crate::faults::FaultSpec, task: &str) {
+        if f.kind == crate::faults::Kind::Overrun && f.target == task {
+            self.ms = f.value;
+            self.left = f.count.max(1);
+        }
+    }
+
+    fn burn(&mut self) {
+        if self.left > 0 {
+            self.left -= 1;
+            std::thread::sleep(Duration::from_secs_f64(self.ms / 1000.0));
+        }
+    }
+}
+
 fn topic_opts(buffer: usize) -> TopicOpts {
     TopicOpts { history: 1, buffer }
 }
@@ -301,6 +356,8 @@ fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
     let out = bus.publisher::<AcmCommand>(topics::ACM, topic_opts(16))?;
     let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let mut inbox = FaultInbox::new(bus)?;
+    let mut link = crate::faults::LinkFaults::<AcmCommand>::new("acm");
     let p = cfg.period_ns();
     for k in cfg.current_epoch()..cfg.cycles {
         let rel = cfg.release_ns(k);
@@ -308,7 +365,12 @@ fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
             break;
         }
         let wake = now_ns();
-        out.send(sv.acm.command(k, k + 1))?;
+        for f in inbox.due(k) {
+            link.arm(&f);
+        }
+        for m in link.outgoing(sv.acm.command(k, k + 1), k) {
+            out.send(m)?;
+        }
         let end = now_ns();
         tim.send(timing(2, k, rel, wake, wake, end, rel + p, cfg.t0_ns))?;
     }
@@ -319,6 +381,9 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
     let out = bus.publisher::<VectorSet>(topics::VECTORS, topic_opts(16))?;
     let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let mut inbox = FaultInbox::new(bus)?;
+    let mut link = crate::faults::LinkFaults::<VectorSet>::new("ivp");
+    let mut ivp_faults = crate::faults::IvpFaults::default();
     let p = cfg.period_ns();
     for k in cfg.current_epoch()..cfg.cycles {
         let rel = cfg.release_ns(k);
@@ -326,7 +391,14 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
             break;
         }
         let wake = now_ns();
-        out.send(sv.ivp.vector_set(k, k + 1))?;
+        let v = sv.ivp.vector_set(k, k + 1);
+        for f in inbox.due(k) {
+            link.arm(&f);
+            ivp_faults.arm(&f, k, &v);
+        }
+        for m in link.outgoing(ivp_faults.apply(v, k), k) {
+            out.send(m)?;
+        }
         let end = now_ns();
         tim.send(timing(3, k, rel, wake, wake, end, rel + p, cfg.t0_ns))?;
     }
@@ -397,6 +469,10 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
     let mut ground: Vec<GroundCommand> = Vec::new();
     let mut result: Option<AvoidResult> = None;
     let (mut acm_gaps, mut ivp_gaps) = (SeqGaps::default(), SeqGaps::default());
+    let mut inbox = FaultInbox::new(bus)?;
+    let mut overrun = Overrun::default();
+    let mut cmd_link = crate::faults::LinkFaults::<CmtCommand>::new("command");
+    let mut req_link = crate::faults::LinkFaults::<AvoidRequest>::new("avoid_request");
     let mut k = cfg.current_epoch();
     if resumed.is_none() && k > 0 {
         ev_p.send(Event::new(
@@ -500,9 +576,19 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             avoid.as_ref(),
             &due,
         ));
-        cmd_p.send(o.cmd)?;
+        for f in inbox.due(k) {
+            overrun.arm(&f, "detect");
+            cmd_link.arm(&f);
+            req_link.arm(&f);
+        }
+        overrun.burn();
+        for c in cmd_link.outgoing(o.cmd, k) {
+            cmd_p.send(c)?;
+        }
         if let Some(req) = &o.request {
-            req_p.send(*req)?;
+            for r in req_link.outgoing(*req, k) {
+                req_p.send(r)?;
+            }
         }
         tel_p.send(o.telemetry)?;
         for e in &o.events {
@@ -550,6 +636,9 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
         .attach_notification(req_s.listener())
         .map_err(|e| BusError(format!("{e:?}")))?;
     let mut seq = 0u64;
+    let mut inbox = FaultInbox::new(bus)?;
+    let mut overrun = Overrun::default();
+    let mut link = crate::faults::LinkFaults::<AvoidResult>::new("avoid_result");
     let last = cfg.release_ns(cfg.cycles) + 1_000_000_000;
     while now_ns() < last {
         match bus::wait(&ws, Duration::from_millis(200))? {
@@ -568,10 +657,17 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
         let wake = now_ns();
         seq += 1;
         let r = cmt_core::avoid::avoid(&req, seq);
+        for f in inbox.due(req.header.epoch) {
+            overrun.arm(&f, "avoid");
+            link.arm(&f);
+        }
+        overrun.burn();
         let end = now_ns();
         let deadline = cfg.release_ns(req.apply_epoch);
         if end <= deadline {
-            res_p.send(r)?;
+            for m in link.outgoing(r, req.header.epoch) {
+                res_p.send(m)?;
+            }
         } else {
             ev_p.send(Event::new(
                 req.header.epoch,
@@ -978,6 +1074,28 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         .publisher::<DetectCheckpoint>(topics::CHECKPOINT_STORE, topic_opts(2))
         .map_err(|e| e.to_string())?;
     let mut last_cp: Option<DetectCheckpoint> = None;
+    let fault_p = bus
+        .publisher::<FaultCommand>(
+            topics::FAULT,
+            TopicOpts {
+                history: 0,
+                buffer: 64,
+            },
+        )
+        .map_err(|e| e.to_string())?;
+    // the fault timeline: process faults act at their epoch's release, the others go out ahead like
+    // ground commands and act inside the publishing process at their epoch
+    let mut faults: Vec<(u64, crate::faults::FaultSpec)> = sc
+        .faults
+        .iter()
+        .map(|f| {
+            let e = (f.t_s / DETECT_PERIOD_S - 1e-9).ceil().max(0.0) as u64;
+            (e, f.spec.clone())
+        })
+        .collect();
+    faults.reverse();
+    let mut conts: Vec<(i64, u32, String)> = Vec::new();
+    let mut loads: Vec<std::thread::JoinHandle<()>> = Vec::new();
     let mut kids: BTreeMap<String, Child> = BTreeMap::new();
     for s in SERVICES {
         let c = spawn(s, &out).map_err(|e| format!("cannot start {s}: {e}"))?;
@@ -1022,6 +1140,53 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         if let Some(cp) = &last_cp {
             let _ = cp_store.send(*cp);
         }
+        while let Some((e, f)) = faults.last().cloned() {
+            let lead = if f.kind.needs_processes() {
+                0
+            } else {
+                (4 * cfg.period_ns()).max(200_000_000)
+            };
+            if now < cfg.release_ns(e) - lead {
+                break;
+            }
+            faults.pop();
+            let _ = ev_p.send(Event::new(
+                e,
+                Severity::WarningHi,
+                EventKind::Fault,
+                &format!("fault injected: {}", f.describe()),
+            ));
+            use crate::faults::Kind;
+            let pid = |n: &str| kids.get(n).map(|c| c.id());
+            match f.kind {
+                Kind::Kill => {
+                    if let Some(p) = pid(&f.target) {
+                        // SAFETY: signal to our own child.
+                        unsafe { libc::kill(p as i32, libc::SIGKILL) };
+                    }
+                }
+                Kind::Stop => {
+                    if let Some(p) = pid(&f.target) {
+                        // SAFETY: signal to our own child.
+                        unsafe { libc::kill(p as i32, libc::SIGSTOP) };
+                        conts.push((now + (f.value * 1e9) as i64, p, f.target.clone()));
+                    }
+                }
+                Kind::Load => loads.extend(cpu_load(f.value, f.count)),
+                _ => {
+                    let _ = fault_p.send(f.to_message(0, e));
+                }
+            }
+        }
+        conts.retain(|(at, p, _)| {
+            if now >= *at {
+                // SAFETY: signal to our own child.
+                unsafe { libc::kill(*p as i32, libc::SIGCONT) };
+                false
+            } else {
+                true
+            }
+        });
         let mut changed = false;
         for (name, child) in kids.iter_mut() {
             if let Ok(Some(status)) = child.try_wait() {
@@ -1089,9 +1254,16 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
             break;
         }
     }
+    for (_, p, _) in &conts {
+        // SAFETY: signal to our own child.
+        unsafe { libc::kill(*p as i32, libc::SIGCONT) };
+    }
     for (_, c) in kids.iter_mut() {
         // SAFETY: kill on our own child's pid.
         unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    }
+    for l in loads {
+        let _ = l.join();
     }
     let t_kill = now_ns() + 3_000_000_000;
     for (_, c) in kids.iter_mut() {
@@ -1178,4 +1350,91 @@ pub fn ground(dir: &Path, words: &[String]) -> Result<(bool, String), String> {
         std::thread::sleep(Duration::from_millis(5));
     }
     Err("no reply from the constraint monitor (is the run live?)".into())
+}
+
+/// Busy-loop threads for `seconds` (wall clock) on `threads` threads (0 = one per CPU).
+pub fn cpu_load(seconds: f64, threads: u32) -> Vec<std::thread::JoinHandle<()>> {
+    let n = if threads == 0 {
+        std::thread::available_parallelism().map_or(2, |n| n.get())
+    } else {
+        threads as usize
+    };
+    let until = now_ns() + (seconds * 1e9) as i64;
+    (0..n)
+        .map(|_| {
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while now_ns() < until {
+                    for i in 0..10_000u64 {
+                        x = x.wrapping_mul(6364136223846793005).wrapping_add(i);
+                    }
+                    std::hint::black_box(x);
+                }
+            })
+        })
+        .collect()
+}
+
+/// `cmt fault DIR FAULT…`: inject a fault into the live run writing DIR (syntax: [`crate::faults`]).
+pub fn fault(dir: &Path, words: &[String]) -> Result<String, String> {
+    use crate::faults::Kind;
+    let refs: Vec<&str> = words.iter().map(String::as_str).collect();
+    let f = crate::faults::parse_fault(&refs).map_err(|e| format!("bad input: {e}"))?;
+    let cfg = RunConfig::load(dir).map_err(|e| format!("bad input: {e}"))?;
+    let bus = Bus::open(&cfg.run_id, &format!("fault-{}", std::process::id()))
+        .map_err(|e| e.to_string())?;
+    let ev_p = bus
+        .publisher::<Event>(topics::EVENTS, topic_opts(256))
+        .map_err(|e| e.to_string())?;
+    let k = cfg.current_epoch();
+    let pid = || -> Result<i32, String> {
+        let t = std::fs::read_to_string(dir.join("processes.json"))
+            .map_err(|e| format!("bad input: processes.json: {e}"))?;
+        let v: Value = serde_json::from_str(&t).map_err(|e| format!("processes.json: {e}"))?;
+        v[f.target.as_str()]
+            .as_u64()
+            .map(|p| p as i32)
+            .ok_or_else(|| format!("bad input: no process {} in processes.json", f.target))
+    };
+    std::thread::sleep(Duration::from_millis(50));
+    let _ = ev_p.send(Event::new(
+        k,
+        Severity::WarningHi,
+        EventKind::Fault,
+        &format!("fault injected from outside: {}", f.describe()),
+    ));
+    match f.kind {
+        Kind::Kill => {
+            // SAFETY: plain signal to a pid of this run.
+            unsafe { libc::kill(pid()?, libc::SIGKILL) };
+        }
+        Kind::Stop => {
+            let p = pid()?;
+            // SAFETY: plain signals to a pid of this run.
+            unsafe { libc::kill(p, libc::SIGSTOP) };
+            std::thread::sleep(Duration::from_secs_f64(f.value));
+            unsafe { libc::kill(p, libc::SIGCONT) };
+        }
+        Kind::Load => {
+            for h in cpu_load(f.value, f.count) {
+                let _ = h.join();
+            }
+        }
+        _ => {
+            let fp = bus
+                .publisher::<FaultCommand>(
+                    topics::FAULT,
+                    TopicOpts {
+                        history: 0,
+                        buffer: 64,
+                    },
+                )
+                .map_err(|e| e.to_string())?;
+            std::thread::sleep(Duration::from_millis(50));
+            fp.send(f.to_message(std::process::id() as u64, 0))
+                .map_err(|e| e.to_string())?;
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    Ok(format!("injected at epoch {k}: {}", f.describe()))
 }

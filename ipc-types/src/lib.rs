@@ -748,6 +748,8 @@ pub mod cmd_flags {
     pub const INPUT_SUBSTITUTED: u32 = 1 << 3;
     /// First cycle after merging back to ACM.
     pub const MERGED: u32 = 1 << 4;
+    /// The rate is outside the (just shrunk) active rate ellipsoid and being brought back inside.
+    pub const LIMITS_TRANSIENT: u32 = 1 << 5;
 }
 
 /// CMT → controller: the command for one epoch.
@@ -842,6 +844,23 @@ pub struct DetectCheckpoint {
     pub fallbacks: u64,
     pub last_acm: AcmCommand,
     pub last_vectors: VectorSet,
+}
+
+/// A fault to inject (test equipment, not flight: see the `cmt` crate's `faults` module).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cmt.FaultCommand.v1")]
+#[repr(C)]
+pub struct FaultCommand {
+    pub seq: u64,
+    /// Epoch at which to inject; 0 = now.
+    pub exec_epoch: u64,
+    pub kind: u32,
+    pub count: u32,
+    pub mode: u32,
+    pub _pad: u32,
+    /// Service, task, link or vector name.
+    pub target: Name,
+    pub value: f64,
 }
 
 /// An event (events.jsonl row).

@@ -31,6 +31,11 @@ use ipc_types::{
 const DYN_TOL: f64 = 1e-12;
 /// Most events one cycle can report; more are counted in `events_dropped`.
 pub const MAX_EVENTS_PER_CYCLE: usize = 24;
+/// Largest disagreement, rad, between a received inertial vector and the last accepted set rotated by its
+/// rate (table vectors change rate at knots: 0.02 °/s of rate change over a cycle is 4e-5 rad).
+pub const IVP_TOLERANCE: f64 = 1e-4;
+/// Cycles a disagreement must persist before IVP's new vectors are accepted (2 s).
+pub const IVP_RESYNC_CYCLES: u32 = 16;
 /// Most ground commands executed per cycle.
 pub const MAX_GROUND_PER_CYCLE: usize = 8;
 
@@ -96,6 +101,8 @@ pub struct Detection {
     last_vectors: Option<VectorSet>,
     /// Epoch of the last cycle stepped.
     last_epoch: Option<u64>,
+    /// Consecutive cycles IVP's vectors disagreed with their own rates.
+    ivp_mismatch: u32,
     seq: u64,
     initial: AttitudeState,
     /// Avoidance results applied, fallbacks taken.
@@ -131,6 +138,7 @@ impl Detection {
             last_acm: None,
             last_vectors: None,
             last_epoch: None,
+            ivp_mismatch: 0,
             seq: 0,
             initial,
             results_applied: 0,
@@ -159,13 +167,26 @@ impl Detection {
                 .table
                 .add(&cmd.entry, vectors)
                 .map(|_| format!("added constraint {}", cmd.entry.name)),
-            GroundOp::ModifyConstraint => self
-                .table
-                .modify(cmd.target.as_str(), cmd.mask, &cmd.entry, vectors)
-                .map(|_| format!("modified constraint {}", cmd.target)),
+            GroundOp::ModifyConstraint => (if cmd.mask
+                & (ipc_types::modify::TYPE
+                    | ipc_types::modify::CELESTIAL
+                    | ipc_types::modify::BODY
+                    | ipc_types::modify::HALF_ANGLE
+                    | ipc_types::modify::MAX_TIME)
+                != 0
+            {
+                self.in_use(cmd.target.as_str())
+            } else {
+                Ok(())
+            })
+            .and_then(|_| {
+                self.table
+                    .modify(cmd.target.as_str(), cmd.mask, &cmd.entry, vectors)
+            })
+            .map(|_| format!("modified constraint {}", cmd.target)),
             GroundOp::RemoveConstraint => self
-                .table
-                .remove(cmd.target.as_str())
+                .in_use(cmd.target.as_str())
+                .and_then(|_| self.table.remove(cmd.target.as_str()))
                 .map(|c| format!("removed constraint {}", c.name)),
             GroundOp::SetController => Controller::try_from(cmd.controller)
                 .map_err(|_| TableError::Code("controller", cmd.controller))
@@ -191,6 +212,72 @@ impl Detection {
             .map_err(|e| e.to_string())
     }
 
+    /// [design] A constraint the avoidance in progress is steering around (ACM's path imminent for it, or
+    /// its circulation orientation latched) may not be removed, re-pointed, resized or retyped until the
+    /// avoidance ends: pulling it away mid-manoeuvre could leave CMT on a path planned around a cone that
+    /// no longer exists, or drop the only reason it is not on ACM's illegal one.
+    fn in_use(&self, name: &str) -> Result<(), TableError> {
+        match self.table.get(name) {
+            Some(s)
+                if self.engaged
+                    && s.c.ctype == ConstraintType::Avoid
+                    && (s.rt.imminent || s.rt.orientation != 0) =>
+            {
+                Err(TableError::InUse(name.to_string()))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// IVP plausibility ([design]): every inertial vector must be where the last accepted set, rotated
+    /// by its own rate, says it is (within [`IVP_TOLERANCE`]). A stale set (frozen directions of moving
+    /// vectors) or a jump fails; detection then keeps extrapolating the last good set. A disagreement
+    /// that persists for [`IVP_RESYNC_CYCLES`] is taken as real (a new table) and accepted.
+    fn vectors_consistent(&mut self, v: &VectorSet, k: u64, o: &mut DetectOutput) -> bool {
+        let Some(last) = self.last_vectors.as_ref() else {
+            return true;
+        };
+        let expect = extrapolate_vectors(Some(last), k);
+        let mut worst: Option<(f64, Name)> = None;
+        for iv in v.inertial() {
+            if let Some(e) = expect.find_inertial(iv.name.as_str()) {
+                let a = cmt_math::angle_between(&v3(&iv.dir), &v3(&e.dir));
+                if a > IVP_TOLERANCE && worst.is_none_or(|w| a > w.0) {
+                    worst = Some((a, iv.name));
+                }
+            }
+        }
+        let Some((a, name)) = worst else {
+            self.ivp_mismatch = 0;
+            return true;
+        };
+        self.ivp_mismatch += 1;
+        if self.ivp_mismatch == 1 {
+            o.event(
+                Event::new(
+                    k,
+                    Severity::WarningHi,
+                    EventKind::MessageRejected,
+                    &format!(
+                        "IVP vector {name} is {a:.6} rad from where its rate puts it (stale or jumped): extrapolating the last good set"
+                    ),
+                )
+                .with_names([]),
+            );
+        }
+        if self.ivp_mismatch >= IVP_RESYNC_CYCLES {
+            self.ivp_mismatch = 0;
+            o.event(Event::new(
+                k,
+                Severity::WarningHi,
+                EventKind::Info,
+                &format!("IVP vector {name} re-synchronised after {IVP_RESYNC_CYCLES} disagreeing cycles ({a:.6} rad)"),
+            ));
+            return true;
+        }
+        false
+    }
+
     /// One detection cycle.
     pub fn step(&mut self, inp: &DetectInput) -> DetectOutput {
         let k = inp.epoch;
@@ -208,9 +295,15 @@ impl Detection {
 
         // 2. inputs (vectors first: ground commands are checked against IVP's names)
         let vectors = match inp.vectors.map(|v| (v, v.validate(k))) {
-            Some((v, Ok(()))) => {
+            Some((v, Ok(()))) if self.vectors_consistent(v, k, &mut o) => {
                 self.last_vectors = Some(*v);
                 *v
+            }
+            Some((_, Ok(()))) => {
+                flags |= cmd_flags::INPUT_SUBSTITUTED;
+                let v = extrapolate_vectors(self.last_vectors.as_ref(), k);
+                self.last_vectors = Some(v);
+                v
             }
             other => {
                 flags |= cmd_flags::INPUT_SUBSTITUTED;
@@ -333,7 +426,7 @@ impl Detection {
                     e_l.closing,
                     c.half_angle,
                     e_l.effective_decel(alpha_min),
-                    rate_e.max_along(&e_l.lambda),
+                    e_l.exit_rate(&rate_e),
                 );
                 t_out > 0.0 && t_out > c.max_time - slot.rt.tacc_pred - timed_margin
             };
@@ -524,6 +617,11 @@ impl Detection {
             self.next = Some((r2, w2));
             if clipped {
                 flags |= cmd_flags::RATE_CLIPPED;
+            }
+            if rate_e.norm(&w) > 1.0 + DYN_TOL {
+                // only after the ellipsoids shrank under CMT (controller switch, ground resize): the rate
+                // is being brought back inside as fast as the new acceleration ellipsoid allows
+                flags |= cmd_flags::LIMITS_TRANSIENT;
             }
             flags |= cmd_flags::ENGAGED;
             AttitudeState {

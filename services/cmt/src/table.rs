@@ -76,6 +76,7 @@ pub enum TableError {
         why: &'static str,
     },
     EmptyMask,
+    InUse(String),
 }
 
 impl core::fmt::Display for TableError {
@@ -106,6 +107,10 @@ impl core::fmt::Display for TableError {
                 write!(f, "parameter {param} = {value}: {why}")
             }
             TableError::EmptyMask => write!(f, "MODIFY names no attribute to change"),
+            TableError::InUse(n) => write!(
+                f,
+                "constraint {n:?} is shaping the avoidance in progress; change it after CMT rejoins ACM"
+            ),
         }
     }
 }
