@@ -209,7 +209,7 @@ impl Ctx {
             e.closing,
             c.geo.half_angle,
             e.effective_decel(self.alpha_min),
-            self.rate.max_along(&e.lambda),
+            e.exit_rate(&self.rate),
         )
     }
 
@@ -230,7 +230,14 @@ impl Ctx {
                     continue;
                 }
                 let e = c.geo.eval(&s.r, &s.w, s.tau);
-                if slack(&e, e.theta - c.geo.half_angle, &a) < self.p.keep_margin {
+                let d = e.theta - c.geo.half_angle;
+                // only the cones the escape was planned for: a far cone the escape does not decelerate
+                // has no stopping point (slack −∞) without being at risk, and naming it would make the
+                // fallback escape plan for it instead of the near cone that is
+                if d > near_distance(self, &e, &s.w) {
+                    continue;
+                }
+                if slack(&e, d, &a) < self.p.keep_margin {
                     let _ = out.push(j);
                 }
             }
@@ -259,13 +266,12 @@ impl Ctx {
 }
 
 /// Distance left beyond the stopping point of a hard cone under escape acceleration `a`, rad: the
-/// deceleration along λ is `a·λ`, reduced by [`crate::geom::DECEL_SAFETY`] and the wide-cone curvature
-/// term. A closing cone that `a` does not decelerate has no stopping point (−∞); a receding one keeps
+/// deceleration along λ is `a·λ`, reduced by [`crate::geom::DECEL_SAFETY`] and the adverse curvature
+/// terms of [`Eval::adverse_curvature`]. A closing cone that `a` does not decelerate has no stopping point (−∞); a receding one keeps
 /// its distance, less the drift one cycle of acceleration toward it could cause.
 fn slack(e: &Eval, d: f64, a: &Vec3) -> f64 {
     let along = a.dot(&e.lambda);
-    let curv = (e.theta.cos() / e.theta.sin().max(1e-6)).min(0.0) * e.tangential.powi(2);
-    let dec = along * crate::geom::DECEL_SAFETY + curv;
+    let dec = along * crate::geom::DECEL_SAFETY + e.adverse_curvature();
     if e.closing <= 0.0 {
         if dec >= 0.0 {
             d
@@ -660,3 +666,6 @@ pub(crate) fn fallback_accel(ctx: &Ctx, s: &PathState) -> Vec3 {
         ctx.accel.limit(&(-s.w / DETECT_PERIOD_S))
     }
 }
+
+#[cfg(test)]
+mod tests;

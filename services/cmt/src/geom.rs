@@ -36,7 +36,10 @@ impl Geo {
             lambda,
             closing: rel.dot(&lambda),
             tangential: rel.cross(&c_b).dot(&lambda),
+            spin: rel.dot(&c_b),
             c_b,
+            w: *w,
+            nu_b,
         }
     }
 
@@ -59,8 +62,14 @@ pub struct Eval {
     /// Speed of the celestial vector around the body vector (along λ, preserving θ to first order),
     /// rad/s.
     pub tangential: f64,
+    /// Relative rate (ν − ω) about the celestial vector itself, rad/s: it curves the celestial vector's
+    /// path (in body axes) off the great circle, toward or away from the body vector.
+    pub spin: f64,
     /// Celestial vector in body axes.
     pub c_b: Vec3,
+    /// The body rate and the celestial vector's angular velocity (body axes) evaluated at.
+    pub w: Vec3,
+    pub nu_b: Vec3,
 }
 
 impl Eval {
@@ -71,15 +80,37 @@ impl Eval {
         stopping_distance(self.closing, self.effective_decel(alpha))
     }
 
-    /// The deceleration the separation really sees when `alpha` is applied along λ ([design]): motion
-    /// around the body vector at speed `v_t` curves the separation by `θ̈ = cot θ · v_t²`, which works
-    /// against the escape for cones wider than 90° (cot θ < 0). A further [`DECEL_SAFETY`] factor covers
-    /// the escape axis turning while the body-fixed acceleration is held over a cycle.
+    /// The deceleration the separation really sees when `alpha` is applied along λ ([design]): with a
+    /// body acceleration α and the relative rate u = ν − ω, the separation obeys
+    /// `θ̈ = α·λ + cot θ · v_t² + (u·c) · v_t` (`v_t` = [`Eval::tangential`], `u·c` = [`Eval::spin`]).
+    /// The adverse part of the two rate terms ([`Eval::adverse_curvature`]) is subtracted. A further
+    /// [`DECEL_SAFETY`] factor covers the escape axis turning while the body-fixed acceleration is held
+    /// over a cycle.
     #[inline]
     pub fn effective_decel(&self, alpha: f64) -> f64 {
-        let curv =
+        ((alpha + self.adverse_curvature()) * DECEL_SAFETY).max(alpha * 0.05)
+    }
+
+    /// The part of `θ̈` due to the rate alone that pulls the body vector toward the celestial vector
+    /// (≤ 0), rad/s²: the great-circle term `cot θ · v_t²` (adverse beyond 90°) and the off-great-circle
+    /// term `(u·c) · v_t` of a relative rate with a component about the celestial vector.
+    #[inline]
+    pub fn adverse_curvature(&self) -> f64 {
+        let geodesic =
             (self.theta.cos() / self.theta.sin().max(1e-6)).min(0.0) * self.tangential.powi(2);
-        ((alpha + curv) * DECEL_SAFETY).max(alpha * 0.05)
+        geodesic + (self.spin * self.tangential).min(0.0)
+    }
+
+    /// The largest rate at which an escape along λ can open the separation, rad/s ([design], the `w_max`
+    /// of [`exit_time`]): an acceleration along λ leaves the rate's component perpendicular to λ as it
+    /// is, so only what that component leaves of the rate ellipsoid is available along λ; the celestial
+    /// vector's own motion along λ is subtracted. 0 when nothing is left.
+    pub fn exit_rate(&self, rate: &Ellipsoid) -> f64 {
+        let w_perp = self.w - self.lambda * self.w.dot(&self.lambda);
+        let s = rate
+            .max_scale(&self.lambda, &w_perp, 0.0, f64::INFINITY)
+            .unwrap_or(0.0);
+        (s - self.nu_b.dot(&self.lambda)).max(0.0)
     }
 
     /// Circulation vector `c_b − b` normalised (SPEC §5.4): rotating about it keeps θ to first order.
@@ -189,7 +220,7 @@ pub fn max_along(e: &Ellipsoid, d: &Vec3) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cmt_math::{exp_rot, rot, Vec3};
+    use cmt_math::{exp_rot, rot, Ellipsoid, Vec3};
     use proptest::prelude::*;
 
     #[test]
@@ -240,6 +271,36 @@ mod tests {
     }
 
     #[test]
+    fn exit_rate_is_what_the_perpendicular_rate_leaves() {
+        let rate = Ellipsoid::new([1.0, 1.0, 1.0]);
+        let g = Geo {
+            c: Vec3::z(),
+            nu: Vec3::zeros(),
+            b: Vec3::x(),
+            half_angle: 0.3,
+        };
+        // λ = unit(c × b) = ŷ
+        let e = g.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
+        assert!((e.lambda - Vec3::y()).norm() < 1e-15);
+        assert!((e.exit_rate(&rate) - 1.0).abs() < 1e-11);
+        // a perpendicular rate of 0.6 leaves 0.8 along λ, whatever the rate along λ already is
+        for w_l in [-0.5, 0.0, 0.3] {
+            let e = g.eval(&Rot::identity(), &Vec3::new(0.6, w_l, 0.0), 0.0);
+            assert!((e.exit_rate(&rate) - 0.8).abs() < 1e-11, "{w_l}");
+        }
+        // a perpendicular rate on the surface leaves nothing
+        let e = g.eval(&Rot::identity(), &Vec3::new(0.0, 0.0, 1.0), 0.0);
+        assert!(e.exit_rate(&rate) < 1e-5);
+        // the celestial vector's own motion along λ is subtracted
+        let g2 = Geo {
+            nu: Vec3::y() * 0.1,
+            ..g
+        };
+        let e = g2.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
+        assert!((e.exit_rate(&rate) - 0.9).abs() < 1e-11);
+    }
+
+    #[test]
     fn exit_time_cases() {
         let (th, a, w) = (0.5, 1e-3, 0.01);
         // moving away outside: never enters
@@ -276,6 +337,33 @@ mod tests {
             let cos_theta = to_body(&rot(&q), &c).dot(&b);
             let expect = (cos_theta - th.cos()) / (q[3] * q[3]);
             prop_assert!((form - expect).abs() < 1e-9 * (1.0 + expect.abs()), "{form} vs {expect}");
+        }
+
+        /// The second derivative of the separation behind [`Eval::effective_decel`]:
+        /// `θ̈ = α·λ + cot θ · v_t² + (u·c) · v_t` (fixed celestial vector), against a central
+        /// difference of the propagated attitude.
+        #[test]
+        fn separation_second_derivative_matches_the_model(
+            q in prop::array::uniform3(-3.0f64..3.0),
+            c in prop::array::uniform3(-1.0f64..1.0),
+            b in prop::array::uniform3(-1.0f64..1.0),
+            w in prop::array::uniform3(-0.03f64..0.03),
+            a in prop::array::uniform3(-1e-3f64..1e-3)) {
+            let (c, b) = (Vec3::new(c[0], c[1], c[2]), Vec3::new(b[0], b[1], b[2]));
+            prop_assume!(c.norm() > 0.1 && b.norm() > 0.1);
+            let g = Geo { c: c.normalize(), nu: Vec3::zeros(), b: b.normalize(), half_angle: 0.3 };
+            let r = exp_rot(&Vec3::new(q[0], q[1], q[2]));
+            let (w, a) = (Vec3::new(w[0], w[1], w[2]), Vec3::new(a[0], a[1], a[2]));
+            let e = g.eval(&r, &w, 0.0);
+            prop_assume!(e.theta > 0.1 && e.theta < 3.0);
+            let h = 1e-3;
+            let th = |dt: f64| g.theta(&cmt_math::propagate_n(&r, &w, &a, dt, 8).0, 0.0);
+            let fd = (th(h) - 2.0 * e.theta + th(-h)) / (h * h);
+            let model = a.dot(&e.lambda)
+                + e.theta.cos() / e.theta.sin() * e.tangential.powi(2)
+                + e.spin * e.tangential;
+            prop_assert!((fd - model).abs() < 1e-7, "finite difference {fd:e} vs model {model:e}");
+            prop_assert!(e.adverse_curvature() <= 0.0);
         }
 
         #[test]

@@ -518,7 +518,8 @@ mod tests {
         let mut t = Table::new();
         t.add(&entry("A"), &nl).unwrap();
         let before = t.slots().to_vec();
-        let cases: Vec<(ConstraintEntry, fn(&TableError) -> bool)> = vec![
+        type Case = (ConstraintEntry, fn(&TableError) -> bool);
+        let cases: Vec<Case> = vec![
             (entry("A"), |e| matches!(e, TableError::Duplicate(_))),
             (
                 ConstraintEntry {

@@ -1,0 +1,446 @@
+//! Unit tests of avoidance against analytic results: the accumulator rule, the ellipsoid clipping of
+//! SPEC §5.6, the stability boundary of the approach law (SPEC §5.5) and the goal iteration (SPEC §5.2).
+
+use super::*;
+use cmt_math::{angle_between, to_body, to_inertial};
+use ipc_types::{
+    AttitudeState, ConstraintRuntime, Controller, Ellipsoids, Limits, VectorSet, AVOID_PERIOD_S,
+};
+use proptest::prelude::*;
+
+const DT: f64 = DETECT_PERIOD_S;
+
+// ---------------------------------------------------------------------------------------------------
+// accumulator (SPEC §4.2)
+
+#[test]
+fn accumulate_adds_inside_decays_outside_and_stops_at_zero() {
+    // inside: +Δt; outside: −RΔt (all exact in binary)
+    assert_eq!(accumulate(1.0, true, 0.5, DT), 1.125);
+    assert_eq!(accumulate(1.0, false, 0.5, DT), 0.9375);
+    // the decay never goes below zero
+    assert_eq!(accumulate(0.03, false, 0.5, DT), 0.0);
+    assert_eq!(accumulate(0.0, false, 2.0, DT), 0.0);
+    assert_eq!(accumulate(0.0, false, 0.0, DT), 0.0);
+    // R = 0: no credit back
+    assert_eq!(accumulate(7.0, false, 0.0, DT), 7.0);
+    // deliberately not clamped at T (an overrun of the CMT accumulator must show in telemetry; the
+    // predicted accumulator is clamped to [0, T] by detection, see tests/detection_unit.rs)
+    assert_eq!(accumulate(40.0, true, 1.0, DT), 40.125);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+    /// Against the closed-form rule over a random inside/outside history: never negative, +Δt inside,
+    /// max(0, t − RΔt) outside.
+    #[test]
+    fn accumulate_matches_rule_over_random_history(
+        inside in prop::collection::vec(any::<bool>(), 1..400),
+        decay in 0.0f64..3.0,
+        t0 in 0.0f64..50.0,
+    ) {
+        let mut t = t0;
+        for &i in &inside {
+            let next = accumulate(t, i, decay, DT);
+            prop_assert!(next >= 0.0);
+            if i {
+                prop_assert_eq!(next, t + DT);
+            } else {
+                prop_assert_eq!(next, (t - decay * DT).max(0.0));
+                prop_assert!(next <= t);
+            }
+            t = next;
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// acceleration command (SPEC §5.6)
+
+#[test]
+fn accel_command_analytic_cases() {
+    let unit = Ellipsoid::new([1.0, 1.0, 1.0]);
+    // inside: returned unchanged
+    let a = accel_command(&Vec3::new(0.2, 0.0, 0.0), &Vec3::zeros(), 2.0, &unit);
+    assert_eq!(a, Vec3::new(0.1, 0.0, 0.0));
+    // from rest toward ω_p = 10 x̂ over Δ = 2 s: α would be 5 x̂; ω_p is scaled by s = 0.2 so α = x̂
+    let a = accel_command(&Vec3::new(10.0, 0.0, 0.0), &Vec3::zeros(), 2.0, &unit);
+    assert!((a - Vec3::x()).norm() < 1e-11, "{a:?}");
+    // non-zero current rate: w = ŷ, ω_p = 4 x̂, Δ = 1: |s·4x̂ − ŷ| = 1 only at s = 0 -> α = −ŷ,
+    // the rate comes to rest (parallel to ω_p, trivially)
+    let a = accel_command(&Vec3::new(4.0, 0.0, 0.0), &Vec3::y(), 1.0, &unit);
+    assert!((a + Vec3::y()).norm() < 1e-11, "{a:?}");
+    // no scale exists: w = 10 ŷ is too far from the line of ω_p; α itself is shortened
+    let w = Vec3::new(0.0, 10.0, 0.0);
+    let wp = Vec3::new(1.0, 0.0, 0.0);
+    let a = accel_command(&wp, &w, 1.0, &unit);
+    let raw = (wp - w).normalize();
+    assert!((a - raw).norm() < 1e-11, "{a:?}");
+    // anisotropic ellipsoid: from rest toward 1 rad/s about z with A_z = 0.04: α_z = 0.04 (on surface)
+    let e = Ellipsoid::new([0.02, 0.02, 0.04]);
+    let a = accel_command(&Vec3::new(0.0, 0.0, 1.0), &Vec3::zeros(), 2.0, &e);
+    assert!((a - Vec3::new(0.0, 0.0, 0.04)).norm() < 1e-13, "{a:?}");
+}
+
+/// Does the segment `{(s ω_p − w)/Δ : s ∈ [0, 1]}` meet the ellipsoid, and where is its closest point?
+/// (Independent of `Ellipsoid::max_scale`: the minimum of a convex quadratic on an interval.)
+fn segment_min(e: &Ellipsoid, w_p: &Vec3, w: &Vec3, dt: f64) -> (f64, f64) {
+    let p = (w_p / dt).component_div(&e.s);
+    let c = (-w / dt).component_div(&e.s);
+    let pp = p.dot(&p);
+    let s = if pp > 0.0 {
+        (-p.dot(&c) / pp).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (s, (p * s + c).norm())
+}
+
+fn vec3_in(r: f64) -> impl Strategy<Value = Vec3> {
+    prop::array::uniform3(-r..r).prop_map(|a| Vec3::new(a[0], a[1], a[2]))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 4000, ..ProptestConfig::default() })]
+
+    /// SPEC §5.6: unclipped commands are exact; clipped ones land on the ellipsoid surface; when a scale
+    /// of ω_p exists the new rate w + αΔ keeps ω_p's direction (and is no longer than ω_p), else α keeps
+    /// its own direction.
+    #[test]
+    fn accel_command_clips_onto_the_surface(
+        axes in prop::array::uniform3(0.01f64..1.0),
+        w_p in vec3_in(2.0),
+        w in vec3_in(1.0),
+        dt in prop_oneof![Just(AVOID_PERIOD_S), 0.1f64..4.0],
+    ) {
+        let e = Ellipsoid::new(axes);
+        let raw = (w_p - w) / dt;
+        let a = accel_command(&w_p, &w, dt, &e);
+        let n = e.norm(&a);
+        prop_assert!(n <= 1.0 + 1e-12, "outside: norm {}", n);
+        if e.contains(&raw) {
+            prop_assert_eq!(a, raw);
+            return Ok(());
+        }
+        prop_assert!((n - 1.0).abs() < 1e-9, "clipped but not on the surface: norm {}", n);
+        let (s_min, d_min) = segment_min(&e, &w_p, &w, dt);
+        let w_new = w + a * dt;
+        // rounding scale: the rates involved
+        let tol = 1e-9 * (w_p.norm() + w.norm() + a.norm() * dt);
+        if d_min < 1.0 - 1e-9 {
+            // the "scale ω_p" branch: w + αΔ = s·ω_p, s ∈ [0, 1), the largest such s
+            let u = w_p.normalize();
+            prop_assert!(w_new.cross(&u).norm() <= tol,
+                "new rate {:?} not parallel to ω_p {:?} (off-axis {:e})", w_new, w_p, w_new.cross(&u).norm());
+            let s = w_new.dot(&w_p) / w_p.norm_squared();
+            prop_assert!((-1e-9..1.0).contains(&s), "scale {} outside [0, 1)", s);
+            prop_assert!(s >= s_min - 1e-9, "scale {} is not the largest (closest point at {})", s, s_min);
+            prop_assert!(w_new.norm() <= w_p.norm() + tol);
+        } else if d_min > 1.0 + 1e-9 {
+            // no scale exists: α itself is shortened onto the surface
+            let k = a.dot(&raw) / raw.norm_squared();
+            prop_assert!(k > 0.0 && k < 1.0, "factor {}", k);
+            prop_assert!((a - raw * k).norm() <= 1e-12 * raw.norm(), "α {:?} not along {:?}", a, raw);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// approach law in closed loop (SPEC §5.5)
+
+/// Ellipsoids so large that nothing clips.
+fn huge_limits() -> Limits {
+    let set = Ellipsoids {
+        rate: [1e3; 3],
+        accel: [1e4; 3],
+    };
+    Limits {
+        rwa: set,
+        rcs: set,
+        active: Controller::Rcs.code(),
+        _pad: 0,
+    }
+}
+
+/// Run avoidance (no constraints, so Clear with the approach law every cycle) in closed loop toward a fixed
+/// goal at rest, mirroring the detection pipeline: the request released at epoch `k` carries CMT's state
+/// at `k` and the acceleration in force until `k + 16`; detection propagates 16 steps of 125 ms with that
+/// acceleration ([`step_limited`]), then switches to the result. Returns the goal error after every cycle.
+fn approach_loop(k_gain: f64, phi0: f64, cycles: usize) -> Vec<f64> {
+    let limits = huge_limits();
+    let rate = Ellipsoid::new(limits.rcs.rate);
+    let accel = Ellipsoid::new(limits.rcs.accel);
+    // CmtParams built directly: table::set_param refuses K with KΔ ≥ 4
+    let params = CmtParams {
+        k_gain,
+        ..CmtParams::default()
+    };
+    let goal = exp_rot(&Vec3::new(0.4, -1.1, 0.3));
+    let axis = Vec3::new(0.3, -0.2, 0.5).normalize();
+    let mut r = goal * exp_rot(&(axis * phi0));
+    let mut w = Vec3::zeros();
+    let mut a = Vec3::zeros();
+    let mut errs = Vec::with_capacity(cycles);
+    for n in 0..cycles {
+        let k = n as u64 * AVOID_PERIOD_CYCLES;
+        let req = AvoidRequest {
+            header: Header::new(k, n as u64),
+            apply_epoch: k + AVOID_PERIOD_CYCLES,
+            cmt: AttitudeState {
+                q: quat(&r),
+                w: arr(&w),
+                a: arr(&a),
+            },
+            acm: AttitudeState {
+                q: quat(&goal),
+                w: [0.0; 3],
+                a: [0.0; 3],
+            },
+            vectors: VectorSet::default(),
+            n_constraints: 0,
+            _pad: 0,
+            constraints: [Default::default(); MAX_CONSTRAINTS],
+            runtime: [ConstraintRuntime::default(); MAX_CONSTRAINTS],
+            limits,
+            params,
+            away_s: 0.0,
+            dynamic_violation: 0,
+            _pad2: 0,
+        };
+        let res = avoid(&req, n as u64 + 1);
+        assert_eq!(res.mode, Mode::Clear.code(), "cycle {n}: not Clear");
+        for _ in 0..AVOID_PERIOD_CYCLES {
+            let (r2, w2, _, clipped) = step_limited(&r, &w, &a, DT, &rate, &accel);
+            assert!(!clipped, "cycle {n}: rate clipped");
+            r = r2;
+            w = w2;
+        }
+        let a_next = v3(&res.accel);
+        assert!(accel.norm(&a_next) < 1.0, "cycle {n}: acceleration clipped");
+        a = a_next;
+        errs.push(attitude_angle(&r, &goal));
+    }
+    errs
+}
+
+/// Largest error in `errs[i..i + 10]`: the error oscillates (complex poles), this is its envelope.
+fn envelope(errs: &[f64], i: usize) -> f64 {
+    errs[i..i + 10].iter().copied().fold(0.0, f64::max)
+}
+
+/// Near the goal, vec(q_g ⊗ q*) ≈ φ/2, so with x the error angle and constant acceleration over Δ the
+/// loop is x' = (1 − KΔ/4) x − (Δ/2) ω, ω' = (K/2) x, with poles z² − (1 − KΔ/4) z + KΔ/4 = 0: complex,
+/// of modulus sqrt(KΔ/4), stable iff 0 < KΔ < 4. Both sides of the boundary, and the measured
+/// per-cycle growth rate against ln sqrt(KΔ/4).
+#[test]
+fn approach_law_stable_below_k_delta_4_unstable_above() {
+    let cycles = 400;
+    for (kd, phi0) in [(3.8, 1e-2), (4.2, 1e-6)] {
+        let k_gain = kd / AVOID_PERIOD_S;
+        let errs = approach_loop(k_gain, phi0, cycles);
+        let (i0, i1) = (50, cycles - 10);
+        let (e0, e1) = (envelope(&errs, i0), envelope(&errs, i1));
+        let measured = (e1 / e0).ln() / (i1 - i0) as f64;
+        let analytic = (kd / 4.0f64).sqrt().ln();
+        eprintln!(
+            "KΔ = {kd}: error {phi0:e} -> {:e} after {cycles} cycles; growth/cycle {measured:.5} \
+             (analytic {analytic:.5})",
+            errs[cycles - 1]
+        );
+        if kd < 4.0 {
+            assert!(
+                e1 < 1e-4 * phi0,
+                "KΔ = {kd} should converge: envelope {e1:e} from {phi0:e}"
+            );
+        } else {
+            assert!(
+                e1 > 1e3 * phi0 && e1 < 0.1,
+                "KΔ = {kd} should diverge: envelope {e1:e} from {phi0:e}"
+            );
+        }
+        assert!(
+            (measured - analytic).abs() < 2e-3,
+            "KΔ = {kd}: growth per cycle {measured} vs analytic {analytic}"
+        );
+    }
+}
+
+/// The Cassini gain KΔ = 0.1: the loop settles without overshoot problems (poles real, 0.9747/0.0253).
+#[test]
+fn approach_law_cassini_gain_converges() {
+    let errs = approach_loop(0.05, 1e-2, 300);
+    assert!(errs[299] < 1e-5, "error {:e}", errs[299]);
+    // monotone after the first cycle (real, positive dominant pole)
+    for w in errs[1..].windows(2) {
+        assert!(w[1] <= w[0] + 1e-15, "{w:?}");
+    }
+}
+
+// ---------------------------------------------------------------------------------------------------
+// goal iteration (SPEC §5.2)
+
+const MARGIN: f64 = 2e-3;
+
+fn geo(c: Vec3, b: Vec3, half: f64) -> Geo {
+    Geo {
+        c: c.normalize(),
+        nu: Vec3::zeros(),
+        b: b.normalize(),
+        half_angle: half,
+    }
+}
+
+fn sep(g: &Geo, r: &Rot) -> f64 {
+    angle_between(&to_body(r, &g.c), &g.b)
+}
+
+fn deg(x: f64) -> f64 {
+    x.to_radians()
+}
+
+#[test]
+fn goal_iteration_leaves_a_compliant_goal_unchanged() {
+    let r = exp_rot(&Vec3::new(0.2, 0.1, -0.4));
+    let w = Vec3::new(1e-3, -2e-3, 5e-4);
+    // b at 40°, 31° and 30.1° + ... from cones of 30°: all outside by more than margin/2
+    let b = Vec3::x();
+    let mk = |ang: f64, half: f64| {
+        // celestial vector at `ang` from the inertial image of b
+        let bi = to_inertial(&r, &b);
+        let c = exp_rot(&(Vec3::z().cross(&bi).normalize() * ang)).transform_vector(&bi);
+        geo(c, b, half)
+    };
+    let cons = [
+        (mk(deg(40.0), deg(30.0)), true),
+        (mk(deg(30.0) + MARGIN, deg(30.0)), true),
+        (mk(deg(10.0), deg(20.0)), false), // violated but not considered (timed, ACM not imminent)
+    ];
+    let g = goal_iteration(&cons, &r, &w, 0.0, MARGIN);
+    assert_eq!(g.r, r);
+    assert_eq!(
+        g.w, w,
+        "goal rate must be ACM's when the goal is ACM's attitude"
+    );
+    assert!(g.compliant);
+    assert_eq!(g.iterations, 0);
+}
+
+#[test]
+fn goal_iteration_puts_offending_body_vectors_just_outside() {
+    // two constraints whose adjustments do not disturb each other, so both end exactly at Θ + margin:
+    // b1 = x̂ is 12° from c1 in the x-y plane (violated by 18° + m, adjusted first, about λ1 ∥ ẑ = b2,
+    // which keeps b2's separation); c2 is placed 5° from b2 = ẑ (violated by 15° + m) such that after
+    // that first rotation it lies in the body y-z plane, so λ2 ∥ x̂ = b1 keeps b1's separation.
+    let r = Rot::identity();
+    let a = deg(12.0);
+    let c1 = Vec3::new(a.cos(), a.sin(), 0.0);
+    let g1 = geo(c1, Vec3::x(), deg(30.0));
+    let e1 = g1.eval(&r, &Vec3::zeros(), 0.0);
+    assert!(e1.lambda.cross(&Vec3::z()).norm() < 1e-15);
+    let r1 = exp_rot(&(e1.lambda * (deg(30.0) + MARGIN - a)));
+    let b = deg(5.0);
+    let c2 = r1.transform_vector(&Vec3::new(0.0, b.sin(), b.cos()));
+    let g2 = geo(c2, Vec3::z(), deg(20.0));
+    assert!((sep(&g2, &r) - b).abs() < 1e-12);
+    let g = goal_iteration(
+        &[(g1, true), (g2, true)],
+        &r,
+        &Vec3::new(0.01, 0.0, 0.0),
+        0.0,
+        MARGIN,
+    );
+    assert_eq!(g.iterations, 2);
+    assert!(g.compliant);
+    assert_eq!(g.w, Vec3::zeros(), "goal rate is zero for an adjusted goal");
+    for (gg, h) in [(g1, 30.0), (g2, 20.0)] {
+        let s = sep(&gg, &g.r);
+        assert!(
+            (s - (deg(h) + MARGIN)).abs() < 1e-9,
+            "separation {s} vs Θ + margin {}",
+            deg(h) + MARGIN
+        );
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+    /// One cone, random geometry: an offending goal ends at Θ + margin exactly (rotation about λ moves b
+    /// straight away from c), the short way; a compliant one is untouched.
+    #[test]
+    fn goal_iteration_single_cone(
+        q in prop::array::uniform3(-3.0f64..3.0),
+        c in prop::array::uniform3(-1.0f64..1.0),
+        b in prop::array::uniform3(-1.0f64..1.0),
+        half in 0.1f64..1.5,
+    ) {
+        let (c, b) = (v3(&c), v3(&b));
+        prop_assume!(c.norm() > 0.1 && b.norm() > 0.1);
+        let r = exp_rot(&v3(&q));
+        let g0 = geo(c, b, half);
+        let th0 = sep(&g0, &r);
+        prop_assume!((th0 - (half + MARGIN * 0.5)).abs() > 1e-9 && th0 > 1e-6);
+        let g = goal_iteration(&[(g0, true)], &r, &Vec3::zeros(), 0.0, MARGIN);
+        prop_assert!(g.compliant);
+        if th0 >= half + MARGIN * 0.5 {
+            prop_assert_eq!(g.r, r);
+            prop_assert_eq!(g.iterations, 0);
+        } else {
+            let s = sep(&g0, &g.r);
+            prop_assert!((s - (half + MARGIN)).abs() < 1e-9, "separation {} vs {}", s, half + MARGIN);
+            prop_assert_eq!(g.iterations, 1);
+            // the short way: the goal moved by Θ + margin − θ
+            let moved = attitude_angle(&r, &g.r);
+            prop_assert!((moved - (half + MARGIN - th0)).abs() < 1e-9, "moved {}", moved);
+        }
+    }
+}
+
+#[test]
+fn goal_iteration_overlapping_cones_takes_the_long_way_not_back_into_the_first() {
+    // one body vector b = x̂ (identity attitude: body = inertial). Cone 1: Θ1 = 30° about c1 = x̂ rotated
+    // by −10° in the x-z plane; cone 2: Θ2 = 20° about c2 at 40° from c1 on the far side of b, so the
+    // cones overlap (30 + 20 > 40). b is 10° from c1 (most violated) and 30° from c2.
+    let r = Rot::identity();
+    let b = Vec3::x();
+    let rot_y = |ang: f64| exp_rot(&(Vec3::y() * ang)).transform_vector(&Vec3::x());
+    let c1 = rot_y(deg(10.0));
+    let c2 = rot_y(deg(-30.0));
+    let (h1, h2) = (deg(30.0), deg(20.0));
+    let g1 = geo(c1, b, h1);
+    let g2 = geo(c2, b, h2);
+    assert!((angle_between(&c1, &c2) - deg(40.0)).abs() < 1e-12);
+
+    // iteration 1 (cone 1, short way) lands b at 30° + m from c1, i.e. 10° − m from c2: inside cone 2;
+    // iteration 2: the short way out of cone 2 (away from c2) would put b back inside cone 1, so the
+    // long way about −λ2 is taken: b passes c2 and ends 20° + m from c2 on the far side.
+    let g = goal_iteration(&[(g1, true), (g2, true)], &r, &Vec3::zeros(), 0.0, MARGIN);
+    let (s1, s2) = (sep(&g1, &g.r), sep(&g2, &g.r));
+    assert!(g.compliant, "separations {s1} {s2}");
+    assert_eq!(g.iterations, 2);
+    assert!(
+        s1 >= h1 + MARGIN,
+        "first body vector pushed back: {s1} < {}",
+        h1 + MARGIN
+    );
+    assert!((s2 - (h2 + MARGIN)).abs() < 1e-9, "cone 2 separation {s2}");
+    assert!(
+        (s1 - (deg(60.0) + MARGIN)).abs() < 1e-9,
+        "cone 1 separation {s1}"
+    );
+
+    // the geometry really needs the long way: the short way out of cone 2 re-enters cone 1
+    let after1 =
+        r * exp_rot(&(g1.eval(&r, &Vec3::zeros(), 0.0).lambda * (h1 + MARGIN - deg(10.0))));
+    assert!(
+        sep(&g2, &after1) < h2,
+        "test geometry: after the first step b must be in cone 2"
+    );
+    let e2 = g2.eval(&after1, &Vec3::zeros(), 0.0);
+    let short = after1 * exp_rot(&(e2.lambda * (h2 + MARGIN - e2.theta)));
+    assert!(
+        sep(&g1, &short) < h1,
+        "test geometry: the short way must re-enter cone 1"
+    );
+}
