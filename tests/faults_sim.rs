@@ -14,7 +14,8 @@ fn run_with(fault: &str, t_s: f64, tag: &str) -> (Value, Vec<Value>, String) {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("fsim-{tag}"));
     let _ = std::fs::remove_dir_all(&dir);
     simulate(&sc, &dir).unwrap();
-    let s: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let s: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
     let ev: Vec<Value> = std::fs::read_to_string(dir.join("events.jsonl"))
         .unwrap()
         .lines()
@@ -34,8 +35,13 @@ fn flagged_rows(tel: &str, bit: u32) -> usize {
     let mut l = tel.lines();
     let h: Vec<&str> = l.next().unwrap().split(',').collect();
     let i = h.iter().position(|c| *c == "flags").unwrap();
-    l.filter(|r| r.split(',').nth(i).and_then(|f| f.parse::<u32>().ok()).is_some_and(|f| f & bit != 0))
-        .count()
+    l.filter(|r| {
+        r.split(',')
+            .nth(i)
+            .and_then(|f| f.parse::<u32>().ok())
+            .is_some_and(|f| f & bit != 0)
+    })
+    .count()
 }
 
 #[test]
@@ -55,7 +61,11 @@ fn dropped_and_delayed_acm_are_substituted() {
     assert_eq!(flagged_rows(&tel, 8), 5);
     let (s, _, tel) = run_with("delay acm 3 4", 40.0, "delay");
     assert_eq!(s["properties_ok"], true);
-    assert_eq!(flagged_rows(&tel, 8), 4, "each delayed command arrives after its epoch");
+    assert_eq!(
+        flagged_rows(&tel, 8),
+        4,
+        "each delayed command arrives after its epoch"
+    );
 }
 
 #[test]

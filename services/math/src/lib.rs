@@ -234,8 +234,9 @@ impl Ellipsoid {
     }
 }
 
-/// One 125 ms step of CMT's kinematic extrapolation (SPEC §5.7): the acceleration is shortened, if need
-/// be, so that the rate at the end of the step stays inside the rate ellipsoid (the rate is linear in time
+/// One 125 ms step of CMT's kinematic extrapolation (SPEC §5.7): the acceleration is limited to the
+/// acceleration ellipsoid and shortened, if need be, so that the rate at the end of the step stays inside
+/// the rate ellipsoid (the rate is linear in time
 /// over the step and the ellipsoid convex, so the rate is inside all along). A rate already outside (after a
 /// ground command shrank the ellipsoid) is brought back radially, as fast as `accel` allows.
 /// Returns the new attitude and rate, the acceleration actually applied, and whether it was shortened.
@@ -247,6 +248,10 @@ pub fn step_limited(
     rate: &Ellipsoid,
     accel: &Ellipsoid,
 ) -> (Rot, Vec3, Vec3, bool) {
+    // an acceleration planned under larger limits (a controller switch, a resize) is first brought onto
+    // the active acceleration ellipsoid
+    let a_in = accel.limit(a);
+    let a = &a_in;
     let end = w + a * dt;
     let (a_eff, clipped) = if rate.contains(&end) {
         (*a, false)
