@@ -347,11 +347,32 @@ impl Recorder {
             return writeln!(self.tel, "{l}");
         };
         let dt = (epoch as f64 - t.header.epoch as f64) * DETECT_PERIOD_S;
-        for s in [&mut t.cmd.state, &mut t.acm] {
+        {
+            let s = &mut t.acm;
             let (r, w) = propagate_n(&rot(&s.q), &v3(&s.w), &v3(&s.a), dt, 2);
             s.q = quat(&r);
             s.w = arr(&w);
         }
+        // CMT's command goes on as detection's own catch-up does: the rate-limited 125 ms step
+        let ctrl = Controller::try_from(t.controller).unwrap_or(Controller::Rcs);
+        let set = self.info.limits.set(ctrl);
+        let (re, ae) = (Ellipsoid::new(set.rate), Ellipsoid::new(set.accel));
+        let s = &mut t.cmd.state;
+        let (mut r, mut w, a) = (rot(&s.q), v3(&s.w), v3(&s.a));
+        let mut a_eff = a;
+        for _ in 0..(epoch.saturating_sub(t.header.epoch)).min(1 << 16) {
+            let (r2, w2, a2, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
+            r = r2;
+            w = w2;
+            a_eff = a2;
+        }
+        let (_, _, a_next, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
+        let _ = a_eff;
+        s.q = quat(&r);
+        s.w = arr(&w);
+        s.a = arr(&a_next);
+        t.rate_ratio = re.norm(&w);
+        t.accel_ratio = ae.norm(&a_next);
         t.header = ipc_types::Header::new(epoch, t.header.seq);
         t.cmd.header = t.header;
         t.cmd.flags |= ipc_types::cmd_flags::INPUT_SUBSTITUTED;

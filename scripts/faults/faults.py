@@ -124,7 +124,8 @@ def run_case(name, speed, binary, keep=None):
     so, se = proc.communicate(timeout=900)
     wall = time.time() - t_start
     rc = proc.returncode
-    if rc != 0:
+    truth = exp.get('truth', True)
+    if rc != 0 and not (rc == 1 and not truth):
         problems.append(f'cmt run exit {rc}: {so.strip()} {se.strip()[-300:]}')
     summary = {}
     try:
@@ -163,7 +164,6 @@ def run_case(name, speed, binary, keep=None):
                     problems.append(f'flagged after {detected_after:.3f} s > {exp["within"]} s')
         except Exception as e:
             problems.append(f'telemetry unreadable: {e}')
-    truth = exp.get('truth', True)
     if summary:
         if truth and not summary.get('properties_ok'):
             problems.append('SPEC section 8 property violated (summary.json)')
