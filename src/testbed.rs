@@ -885,7 +885,9 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
             let have_p = !plant || pl.contains_key(&(next + 1));
             let late = now > cfg.release_ns(next) + 4 * p;
             if have_t && (have_p || late) {
-                let t = tel.remove(&next).unwrap_or_else(unreachable_tel);
+                let t = tel
+                    .remove(&next)
+                    .unwrap_or_else(cmt_core::detect::empty_telemetry);
                 let g = vecs
                     .get(&next)
                     .map(|v| crate::sim::geos(&table, v))
@@ -946,24 +948,6 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     )
     .map_err(io)?;
     Ok(())
-}
-
-fn unreachable_tel() -> DetectTelemetry {
-    // only called when the map was just checked to hold the key
-    DetectTelemetry {
-        header: Header::default(),
-        cmd: CmtCommand::default(),
-        acm: AttitudeState::default(),
-        n_constraints: 0,
-        imminent_mask: 0,
-        names: [Name::EMPTY; MAX_CONSTRAINTS],
-        sep: [0.0; MAX_CONSTRAINTS],
-        tacc: [0.0; MAX_CONSTRAINTS],
-        controller: 0,
-        dynamic_violation: 0,
-        rate_ratio: 0.0,
-        accel_ratio: 0.0,
-    }
 }
 
 trait Released {

@@ -897,7 +897,8 @@ fn extrapolate_vectors(last: Option<&VectorSet>, k: u64) -> VectorSet {
     out
 }
 
-fn empty_telemetry() -> DetectTelemetry {
+/// A telemetry record with nothing in it (no constraints, zero state).
+pub fn empty_telemetry() -> DetectTelemetry {
     DetectTelemetry {
         header: Header::default(),
         cmd: CmtCommand::default(),

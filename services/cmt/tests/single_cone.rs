@@ -66,39 +66,3 @@ fn slew_across_hard_cone_never_enters_and_rejoins() {
         "did not rejoin"
     );
 }
-
-#[test]
-#[ignore]
-fn debug_trace() {
-    let d = std::f64::consts::PI / 180.0;
-    let world = World {
-        inertial: vec![("Z".into(), Vec3::z(), Vec3::zeros())],
-        body: vec![("X".into(), Vec3::x())],
-    };
-    let r0 = exp_rot(&(Vec3::y() * (-20.0 * d)));
-    let acm = ConstRate {
-        r0,
-        w: Vec3::new(0.0, -0.5 * d, 0.0),
-    };
-    let run = run(
-        &world,
-        &[entry("K", "Z", "X", 30.0, 0.0, 0.0)],
-        limits_rcs(),
-        CmtParams::default(),
-        &|k| acm.at(k),
-        8 * 500,
-    );
-    for r in run.rows.iter().step_by(80) {
-        let e = cmt_math::attitude_angle(&cmt_math::rot(&r.cmd.state.q), &cmt_math::rot(&r.acm.q));
-        let dw = (cmt_math::v3(&r.cmd.state.w) - cmt_math::v3(&r.acm.w)).norm();
-        eprintln!(
-            "{:7.1} mode {} sep {:.4} err {:.6} dw {:.3e} a {:?}",
-            r.header.t,
-            r.cmd.mode,
-            r.sep[0] - 30.0 * d,
-            e,
-            dw,
-            r.cmd.state.a
-        );
-    }
-}
