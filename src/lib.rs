@@ -1,9 +1,12 @@
 //! cmt: the Constraint Monitor testbed (scenario files, ground command syntax, the `cmt` CLI).
 
 pub mod bus;
+pub mod campaign;
 pub mod faults;
 pub mod ground;
+pub mod plot;
 pub mod record;
+pub mod report;
 pub mod scenario;
 pub mod sim;
 pub mod testbed;

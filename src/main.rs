@@ -88,6 +88,19 @@ enum Command {
         /// The scenario file (TOML).
         scenario: PathBuf,
     },
+    /// Monte Carlo over dispersed copies of BASE.toml; `cmt campaign merge --out DIR SHARD_DIR…` merges shards.
+    Campaign(cmt::campaign::CampaignArgs),
+    /// Pictures of a finished run (sky projection, S/C frame, separation, margins, rates, timing) as
+    /// PNG files in DIR.
+    Plot {
+        /// Run directory of a finished `cmt sim` or `cmt run`.
+        dir: PathBuf,
+    },
+    /// One self-contained DIR/report.html of a finished run (pictures drawn first if missing).
+    Report {
+        /// Run directory of a finished `cmt sim` or `cmt run`.
+        dir: PathBuf,
+    },
 }
 
 /// What a subcommand ends with.
@@ -116,6 +129,9 @@ fn main() -> ExitCode {
     };
     let outcome = match cli.command {
         Command::Validate { scenario } => validate(&scenario),
+        Command::Campaign(args) => campaign(&args),
+        Command::Plot { dir } => plot(&dir),
+        Command::Report { dir } => report(&dir),
         Command::Sim { scenario, out } => sim(&scenario, &out),
         Command::Run {
             scenario,
@@ -266,5 +282,47 @@ fn ground(dir: &Path, words: &[String]) -> Outcome {
             Outcome::BadInput(e["bad input: ".len()..].to_string())
         }
         Err(e) => Outcome::Internal(e),
+    }
+}
+
+fn plot_error(e: cmt::plot::PlotError) -> Outcome {
+    match e {
+        cmt::plot::PlotError::Input(m) => Outcome::BadInput(format!("error: {m}")),
+        cmt::plot::PlotError::Draw(m) => Outcome::Internal(format!("error: {m}")),
+    }
+}
+
+fn plot(dir: &Path) -> Outcome {
+    match cmt::plot::plot_dir(dir) {
+        Ok(pics) => {
+            for p in &pics {
+                println!("{} ({}x{})", dir.join(&p.file).display(), p.width, p.height);
+            }
+            Outcome::Ok
+        }
+        Err(e) => plot_error(e),
+    }
+}
+
+fn report(dir: &Path) -> Outcome {
+    match cmt::report::report_dir(dir) {
+        Ok(path) => {
+            println!("{}", path.display());
+            Outcome::Ok
+        }
+        Err(e) => plot_error(e),
+    }
+}
+
+fn campaign(args: &cmt::campaign::CampaignArgs) -> Outcome {
+    match cmt::campaign::main(args) {
+        Ok(f) if f.errors > 0 || f.mismatches > 0 => Outcome::Internal(f.message),
+        Ok(f) if f.failed > 0 => Outcome::PropertyViolated(f.message),
+        Ok(f) => {
+            println!("{}", f.message);
+            Outcome::Ok
+        }
+        Err(cmt::campaign::CampaignError::BadInput(m)) => Outcome::BadInput(m),
+        Err(cmt::campaign::CampaignError::Internal(m)) => Outcome::Internal(m),
     }
 }

@@ -15,6 +15,10 @@
 //! Inputs are real, not synthetic: a lock-step run (the same sequence as `Monitor::step`) records a
 //! snapshot of the detection state and the inputs of every cycle, and every avoidance request released.
 //!
+//! Before the benchmarks, a pre-pass prints the per-cycle cost percentiles of every recorded detection
+//! cycle and every captured avoidance request (each the minimum of repeated runs, which is robust to other
+//! load on a shared machine).
+//!
 //! Benchmarks (each over N = 0, 1, 2, 5, 10):
 //! - `detect_pass/N`: ACM holding at the initial attitude, never engaged (every cone evaluated in full:
 //!   the crossing test sees no crossing, so it never stops early).
@@ -549,6 +553,44 @@ fn benches(c: &mut Criterion) {
             cs.requests.len(),
             counts
         );
+    }
+
+    // per-cycle detection cost over the recorded cycles (minimum of repeated runs of each cycle: the least
+    // disturbed by other load on the machine), and its percentiles
+    for cs in &cases {
+        for (set, snaps) in [
+            ("pass", &cs.pass),
+            ("engaged", &cs.engaged),
+            ("engaged_release", &cs.release),
+        ] {
+            let mut costs: Vec<f64> = snaps
+                .iter()
+                .map(|snap| {
+                    (0..21)
+                        .map(|_| {
+                            let mut s = snap.clone();
+                            let t0 = Instant::now();
+                            let o = s.step();
+                            let dt = t0.elapsed().as_nanos() as f64;
+                            black_box(&o);
+                            dt
+                        })
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .collect();
+            costs.sort_by(|a, b| a.partial_cmp(b).unwrap());
+            let pct = |p: f64| costs[((costs.len() - 1) as f64 * p).round() as usize] / 1e3;
+            eprintln!(
+                "N={:2}: per-cycle detection cost, {set}, over {} cycles (min of 21 runs each): \
+                 p50 {:.2} us, p90 {:.2} us, p99 {:.2} us, max {:.2} us",
+                cs.n,
+                costs.len(),
+                pct(0.5),
+                pct(0.9),
+                pct(0.99),
+                pct(1.0),
+            );
+        }
     }
 
     let batch = BatchSize::NumIterations(64);
