@@ -45,6 +45,12 @@ pub mod topics {
     pub const FAULT: &str = "cmt/fault";
     /// The supervisor's copy of the latest checkpoint (it outlives a killed detection's publisher).
     pub const CHECKPOINT_STORE: &str = "cmt/detect_checkpoint_store";
+    /// The supervisor's copy of the latest plant state (for a restarted plant).
+    pub const PLANT_STORE: &str = "cmt/plant_store";
+    /// Lock-step runs: rows the recorder has written (paces ACM and IVP).
+    pub const PROGRESS: &str = "cmt/progress";
+    /// Lock-step runs: the supervisor's release bound (ACM and IVP run every epoch below it).
+    pub const RELEASE: &str = "cmt/release";
 }
 
 /// Root path of a run's iceoryx2 resources.
@@ -202,6 +208,13 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Publisher<T> {
         self.n.notify().map_err(err("notify"))?;
         Ok(())
     }
+
+    /// Connect subscribers that joined since the last send, hand them the history, and wake them.
+    pub fn update_connections(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.p.update_connections();
+        let _ = self.n.notify();
+    }
 }
 
 /// Typed subscriber with the topic's listener (for a WaitSet).
@@ -228,6 +241,11 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Subscriber<T> {
 
     pub fn listener(&self) -> &Listener<ipc::Service> {
         &self.l
+    }
+
+    /// Block until the topic's publisher notifies or `timeout` passes (a signal also ends the wait).
+    pub fn wait_notified(&self, timeout: Duration) {
+        let _ = self.l.timed_wait(|_| {}, timeout);
     }
 }
 

@@ -58,6 +58,11 @@ enum Command {
         /// Do not restart a service that dies.
         #[arg(long)]
         no_restart: bool,
+        /// Lock-step clock: each cycle is released when the previous ones have been recorded, every
+        /// process waits for its inputs, no deadlines; the same processes and topics reproduce `cmt sim`
+        /// bit for bit whatever the machine's load (timing figures are execution times only).
+        #[arg(long, conflicts_with = "realtime")]
+        lockstep: bool,
     },
     /// Send a ground command to the live run writing DIR; prints the accept/reject reply.
     Ground {
@@ -142,6 +147,7 @@ fn main() -> ExitCode {
             no_mlock,
             no_affinity,
             no_restart,
+            lockstep,
         } => run(
             &scenario,
             &out,
@@ -153,6 +159,7 @@ fn main() -> ExitCode {
                     affinity: !no_affinity,
                 },
                 restart: !no_restart,
+                lockstep,
             },
         ),
         Command::Ground { dir, command } => ground(&dir, &command),

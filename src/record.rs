@@ -149,10 +149,6 @@ impl Recorder {
         self.deadline_misses[avoid as usize] += 1;
     }
 
-    pub fn count_avoid_cycle(&mut self) {
-        self.avoid_cycles += 1;
-    }
-
     /// One event.
     pub fn event(&mut self, e: &Event) -> std::io::Result<()> {
         self.events += 1;
@@ -198,6 +194,15 @@ impl Recorder {
         avoid_active: bool,
     ) -> std::io::Result<()> {
         self.last_tel = Some(*tel);
+        // an avoidance cycle: a request released (every 16th cycle while engaged)
+        if tel.cmd.flags & ipc_types::cmd_flags::ENGAGED != 0
+            && tel
+                .header
+                .epoch
+                .is_multiple_of(ipc_types::AVOID_PERIOD_CYCLES)
+        {
+            self.avoid_cycles += 1;
+        }
         self.write_row(tel, plant, geos, avoid_active, false)
     }
 

@@ -213,6 +213,8 @@ pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
     let mut acm_in = std::collections::BTreeMap::new();
     let mut ivp_in = std::collections::BTreeMap::new();
     let mut cmd_in = std::collections::BTreeMap::new();
+    let mut ctrl_in_force =
+        Controller::try_from(sv.monitor.detect.limits.active).unwrap_or(Controller::Rcs);
     let mut results: Vec<ipc_types::AvoidResult> = Vec::new();
     let mut avoid_seq = 0u64;
     for k in 0..n {
@@ -305,13 +307,16 @@ pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
             }
         }
         let cmd = cmd_in.remove(&k);
-        let plant_state = sv.plant.as_mut().map(|p| {
-            let ctrl =
-                Controller::try_from(sv.monitor.detect.limits.active).unwrap_or(Controller::Rcs);
-            match &cmd {
-                Some(c) => p.step(c, ctrl),
-                None => p.step_missing(k),
+        // the controller follows the command with the controller it names (the same rule as the
+        // testbed's plant process: nothing but the command crosses the link)
+        let plant_state = sv.plant.as_mut().map(|p| match &cmd {
+            Some(c) => {
+                if let Ok(ctrl) = Controller::try_from(c.controller) {
+                    ctrl_in_force = ctrl;
+                }
+                p.step(c, ctrl_in_force)
             }
+            None => p.step_missing(k),
         });
         let g = geos(&sv.monitor.detect.table, &vectors);
         rec.row(

@@ -44,6 +44,8 @@ pub struct RunConfig {
     pub speed: f64,
     pub cycles: u64,
     pub rt: RtOpts,
+    /// Lock-step clock (`--lockstep`): releases follow the data flow, no deadlines (see [`Pace`]).
+    pub lockstep: bool,
 }
 
 /// Real-time setup requested.
@@ -76,7 +78,7 @@ impl RunConfig {
     fn to_json(&self) -> Value {
         json!({
             "run_id": self.run_id, "scenario": self.scenario, "out": self.out, "t0_ns": self.t0_ns,
-            "speed": self.speed, "cycles": self.cycles,
+            "speed": self.speed, "cycles": self.cycles, "lockstep": self.lockstep,
             "rt": {"fifo": self.rt.fifo, "mlock": self.rt.mlock, "affinity": self.rt.affinity},
         })
     }
@@ -103,6 +105,7 @@ impl RunConfig {
                 mlock: v["rt"]["mlock"].as_bool().unwrap_or(false),
                 affinity: v["rt"]["affinity"].as_bool().unwrap_or(false),
             },
+            lockstep: v["lockstep"].as_bool().unwrap_or(false),
         })
     }
 }
@@ -131,6 +134,176 @@ fn sleep_until(bus: &Bus, t_ns: i64) -> bool {
             Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => return false,
             // SIGCONT, SIGINT and friends: re-check the clock and keep going
             Err(_) => {}
+        }
+    }
+}
+
+/// Cycles the sources (ACM, IVP) may run ahead of the recorder in a lock-step run.
+const LOCKSTEP_LEAD: u64 = 2;
+/// A lock-step run has no deadlines, but an input still missing after this much wall time is treated as
+/// lost, so a dead or stopped producer cannot hang the run.
+const LOCKSTEP_PATIENCE_NS: i64 = 10_000_000_000;
+/// "No deadline" for timing records of a lock-step run.
+const NO_DEADLINE_NS: i64 = i64::MAX / 4;
+
+/// How a service process is released. The testbed proper releases cycle `k` at the absolute
+/// CLOCK_MONOTONIC time `t0 + k·P`. A lock-step run (`cmt run --lockstep`) replaces the clock by the data
+/// flow: the recorder publishes how many rows it has written (`cmt/progress`); the supervisor, once it
+/// has sent every ground command and fault due by then, raises the release bound (`cmt/release`) to
+/// `rows + LOCKSTEP_LEAD`; ACM and IVP release cycle `k` when the bound exceeds `k`; every other process
+/// starts a cycle as soon as its inputs are there. Processes, topics and step functions are the same as
+/// in real time; only the clock differs, so a lock-step run reproduces `cmt sim` bit for bit whatever
+/// the machine's load.
+struct Pace {
+    bound: Option<bus::Subscriber<Progress>>,
+    rows: u64,
+    /// Lock-step: the timing records every task publishes after a cycle, and per task the number of
+    /// cycles it has finished; an input whose producer has finished its cycle without it was lost (a
+    /// link fault), not late, so a consumer stops waiting for it at once.
+    timing: Option<bus::Subscriber<TimingRecord>>,
+    finished: [u64; 5],
+    /// Set by [`Pace::start_epoch`]: this process joined a run already under way (a restart).
+    restarted: bool,
+}
+
+/// Mark this service's ports as created (a lock-step run is released once every service is ready, so no
+/// sample is published before its subscribers exist).
+fn announce_ready(cfg: &RunConfig, name: &str) {
+    let _ = std::fs::write(
+        Path::new(&bus::run_root(&cfg.run_id)).join(format!("ready.{name}")),
+        "",
+    );
+}
+
+fn all_ready(cfg: &RunConfig) -> bool {
+    let root = bus::run_root(&cfg.run_id);
+    SERVICES
+        .iter()
+        .all(|s| Path::new(&root).join(format!("ready.{s}")).exists())
+}
+
+impl Pace {
+    fn new(cfg: &RunConfig, bus: &Bus) -> Result<Pace, BusError> {
+        let (bound, timing) = if cfg.lockstep {
+            (
+                Some(bus.subscriber::<Progress>(topics::RELEASE, topic_opts(4))?),
+                Some(bus.subscriber::<TimingRecord>(topics::TIMING, topic_opts(256))?),
+            )
+        } else {
+            (None, None)
+        };
+        Ok(Pace {
+            bound,
+            rows: 0,
+            timing,
+            finished: [0; 5],
+            restarted: false,
+        })
+    }
+
+    fn lockstep(&self) -> bool {
+        self.bound.is_some()
+    }
+
+    fn poll(&mut self) {
+        if let Some(sub) = &self.bound {
+            sub.clear_wakeups();
+            while let Ok(Some(p)) = sub.recv() {
+                self.rows = self.rows.max(p.rows);
+            }
+        }
+    }
+
+    /// The first epoch this process runs: the wall clock's current epoch, or in lock-step the oldest
+    /// epoch not yet recorded (a restarted process resumes where the run is).
+    fn start_epoch(&mut self, cfg: &RunConfig) -> u64 {
+        if !self.lockstep() {
+            let k = cfg.current_epoch();
+            self.restarted = k > 0;
+            return k;
+        }
+        if !all_ready(cfg) {
+            // the run's first start: nothing is released before every service is up
+            return 0;
+        }
+        self.restarted = true;
+        // a restart: the supervisor re-sends its bound often while the run is idle
+        let until = now_ns() + 2_000_000_000;
+        while now_ns() < until {
+            self.poll();
+            if self.rows > 0 {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        self.rows.saturating_sub(LOCKSTEP_LEAD)
+    }
+
+    /// Wait for the release of source cycle `k`; its release time stamp, or None on a termination request.
+    /// `idle` runs while waiting (a source re-offers its history to a restarted subscriber).
+    fn release(&mut self, bus: &Bus, cfg: &RunConfig, k: u64, idle: impl Fn()) -> Option<i64> {
+        if !self.lockstep() {
+            let rel = cfg.release_ns(k);
+            return sleep_until(bus, rel).then_some(rel);
+        }
+        loop {
+            self.poll();
+            if self.rows > k {
+                return Some(now_ns());
+            }
+            if let Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) =
+                bus.node().wait(Duration::ZERO)
+            {
+                return None;
+            }
+            if let Some(sub) = &self.bound {
+                sub.wait_notified(Duration::from_millis(20));
+            }
+            idle();
+        }
+    }
+
+    /// Lock-step: read the timing records that have come (call before draining the inputs, so an input
+    /// published before its producer's record is seen by the drain).
+    fn poll_finished(&mut self) {
+        if let Some(sub) = &self.timing {
+            while let Ok(Some(t)) = sub.recv() {
+                let i = (t.task as usize).min(4);
+                self.finished[i] = self.finished[i].max(t.epoch + 1);
+            }
+        }
+    }
+
+    /// Lock-step: has `task` (a [`TASKS`] index) finished its cycle `k`?
+    fn finished(&self, task: usize, k: u64) -> bool {
+        self.lockstep() && self.finished[task] > k
+    }
+
+    /// Release of a data-driven cycle `k` (detection, plant): its wall-clock release, or in lock-step now.
+    fn follow(&self, bus: &Bus, cfg: &RunConfig, k: u64) -> Option<i64> {
+        if self.lockstep() {
+            return Some(now_ns());
+        }
+        let rel = cfg.release_ns(k);
+        sleep_until(bus, rel).then_some(rel)
+    }
+
+    /// When a cycle released at `rel` stops waiting for its inputs: `tenths` of a period, or in lock-step
+    /// the patience guard.
+    fn input_deadline(&self, rel: i64, p: i64, tenths: i64) -> i64 {
+        if self.lockstep() {
+            rel + LOCKSTEP_PATIENCE_NS
+        } else {
+            rel + p * tenths / 10
+        }
+    }
+
+    /// A cycle's deadline (end of its period), none in lock-step.
+    fn deadline(&self, rel: i64, p: i64) -> i64 {
+        if self.lockstep() {
+            NO_DEADLINE_NS
+        } else {
+            rel + p
         }
     }
 }
@@ -322,6 +495,15 @@ fn topic_opts(buffer: usize) -> TopicOpts {
     TopicOpts { history: 1, buffer }
 }
 
+/// ACM and IVP topics: a restarted detection is handed the epochs published while it was down (a
+/// lock-step run has up to `LOCKSTEP_LEAD` of them in flight).
+fn source_opts() -> TopicOpts {
+    TopicOpts {
+        history: LOCKSTEP_LEAD as usize + 2,
+        buffer: 16,
+    }
+}
+
 /// Entry point of `cmt service NAME --run DIR` (started by the supervisor).
 pub fn service_main(name: &str, dir: &Path) -> ExitCode {
     match service(name, dir) {
@@ -354,16 +536,17 @@ fn service(name: &str, dir: &Path) -> Result<(), String> {
 
 fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
-    let out = bus.publisher::<AcmCommand>(topics::ACM, topic_opts(16))?;
+    let out = bus.publisher::<AcmCommand>(topics::ACM, source_opts())?;
     let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
     let mut inbox = FaultInbox::new(bus)?;
+    announce_ready(cfg, "acm");
     let mut link = crate::faults::LinkFaults::<AcmCommand>::new("acm");
     let p = cfg.period_ns();
-    for k in cfg.current_epoch()..cfg.cycles {
-        let rel = cfg.release_ns(k);
-        if !sleep_until(bus, rel) {
+    let mut pace = Pace::new(cfg, bus)?;
+    for k in pace.start_epoch(cfg)..cfg.cycles {
+        let Some(rel) = pace.release(bus, cfg, k, || out.update_connections()) else {
             break;
-        }
+        };
         let wake = now_ns();
         for f in inbox.due(k) {
             link.arm(&f);
@@ -372,24 +555,34 @@ fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
             out.send(m)?;
         }
         let end = now_ns();
-        tim.send(timing(2, k, rel, wake, wake, end, rel + p, cfg.t0_ns))?;
+        tim.send(timing(
+            2,
+            k,
+            rel,
+            wake,
+            wake,
+            end,
+            pace.deadline(rel, p),
+            cfg.t0_ns,
+        ))?;
     }
     Ok(())
 }
 
 fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
-    let out = bus.publisher::<VectorSet>(topics::VECTORS, topic_opts(16))?;
+    let out = bus.publisher::<VectorSet>(topics::VECTORS, source_opts())?;
     let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
     let mut inbox = FaultInbox::new(bus)?;
+    announce_ready(cfg, "ivp");
     let mut link = crate::faults::LinkFaults::<VectorSet>::new("ivp");
     let mut ivp_faults = crate::faults::IvpFaults::default();
     let p = cfg.period_ns();
-    for k in cfg.current_epoch()..cfg.cycles {
-        let rel = cfg.release_ns(k);
-        if !sleep_until(bus, rel) {
+    let mut pace = Pace::new(cfg, bus)?;
+    for k in pace.start_epoch(cfg)..cfg.cycles {
+        let Some(rel) = pace.release(bus, cfg, k, || out.update_connections()) else {
             break;
-        }
+        };
         let wake = now_ns();
         let v = sv.ivp.vector_set(k, k + 1);
         for f in inbox.due(k) {
@@ -400,7 +593,16 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
             out.send(m)?;
         }
         let end = now_ns();
-        tim.send(timing(3, k, rel, wake, wake, end, rel + p, cfg.t0_ns))?;
+        tim.send(timing(
+            3,
+            k,
+            rel,
+            wake,
+            wake,
+            end,
+            pace.deadline(rel, p),
+            cfg.t0_ns,
+        ))?;
     }
     Ok(())
 }
@@ -408,10 +610,12 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
 fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
     let mut det = sv.monitor.detect;
+    let mut pace = Pace::new(cfg, bus)?;
+    let start_epoch = pace.start_epoch(cfg);
     // a restarted detection resumes from the last checkpoint its predecessor published
     let cp_p = bus.publisher::<DetectCheckpoint>(topics::CHECKPOINT, topic_opts(2))?;
     let mut resumed = None;
-    if cfg.current_epoch() > 0 {
+    if pace.restarted {
         // started mid-run: wait briefly for the supervisor's copy of the last checkpoint
         if let Ok(cp_s) =
             bus.subscriber::<DetectCheckpoint>(topics::CHECKPOINT_STORE, topic_opts(2))
@@ -434,8 +638,8 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             ),
         }
     }
-    let acm_s = bus.subscriber::<AcmCommand>(topics::ACM, topic_opts(16))?;
-    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, topic_opts(16))?;
+    let acm_s = bus.subscriber::<AcmCommand>(topics::ACM, source_opts())?;
+    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, source_opts())?;
     let res_s = bus.subscriber::<AvoidResult>(topics::AVOID_RESULT, topic_opts(8))?;
     let gnd_s = bus.subscriber::<GroundCommand>(
         topics::GROUND,
@@ -444,7 +648,7 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             buffer: 64,
         },
     )?;
-    let cmd_p = bus.publisher::<CmtCommand>(topics::COMMAND, topic_opts(16))?;
+    let cmd_p = bus.publisher::<CmtCommand>(topics::COMMAND, source_opts())?;
     let tel_p = bus.publisher::<DetectTelemetry>(topics::TELEMETRY, topic_opts(256))?;
     let ev_p = bus.publisher::<Event>(topics::EVENTS, topic_opts(256))?;
     let req_p = bus.publisher::<AvoidRequest>(topics::AVOID_REQUEST, topic_opts(4))?;
@@ -470,10 +674,18 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
     let mut result: Option<AvoidResult> = None;
     let (mut acm_gaps, mut ivp_gaps) = (SeqGaps::default(), SeqGaps::default());
     let mut inbox = FaultInbox::new(bus)?;
+    announce_ready(cfg, "detect");
     let mut overrun = Overrun::default();
     let mut cmd_link = crate::faults::LinkFaults::<CmtCommand>::new("command");
     let mut req_link = crate::faults::LinkFaults::<AvoidRequest>::new("avoid_request");
-    let mut k = cfg.current_epoch();
+    // lock-step: a resumed detection re-runs every cycle after its checkpoint (their inputs are still
+    // in the topics' history), so nothing is lost
+    // whether the last avoidance request went out (a dropped one has no result to wait for)
+    let mut request_out: Option<bool> = None;
+    let mut k = match resumed {
+        Some(cp) if pace.lockstep() => cp.header.epoch + 1,
+        _ => start_epoch,
+    };
     if resumed.is_none() && k > 0 {
         ev_p.send(Event::new(
             k,
@@ -495,13 +707,12 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
         ))?;
     }
     while k < cfg.cycles {
-        let rel = cfg.release_ns(k);
-        if !sleep_until(bus, rel) {
+        let Some(rel) = pace.follow(bus, cfg, k) else {
             break;
-        }
+        };
         let wake = now_ns();
         // no backlog: a release found already past by a whole cycle is skipped (the recorder marks the gap)
-        if wake > rel + p {
+        if !pace.lockstep() && wake > rel + p {
             let now_k = cfg.current_epoch().saturating_sub(1).max(k + 1);
             let ev = Event::new(
                 k,
@@ -521,8 +732,10 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             continue;
         }
         // wait for ACM and IVP of epoch k, until the input deadline
-        let input_deadline = rel + p * 6 / 10;
+        let input_deadline = pace.input_deadline(rel, p, 6);
         loop {
+            pace.poll_finished();
+            let (acm_done, ivp_done) = (pace.finished(2, k), pace.finished(3, k));
             acm_s.clear_wakeups();
             ivp_s.clear_wakeups();
             while let Some(m) = acm_s.recv()? {
@@ -537,13 +750,21 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
                     ivp_buf.insert(m.header.epoch, m);
                 }
             }
-            if acm_buf.contains_key(&k) && ivp_buf.contains_key(&k) {
+            if (acm_buf.contains_key(&k) || acm_done) && (ivp_buf.contains_key(&k) || ivp_done) {
                 break;
             }
             let left = input_deadline - now_ns();
             if left <= 0 {
                 break;
             }
+            let left = if pace.lockstep() {
+                // a restarted plant or avoidance is handed what it missed while the run waits
+                cmd_p.update_connections();
+                req_p.update_connections();
+                left.min(20_000_000)
+            } else {
+                left
+            };
             if bus::wait(&ws, Duration::from_nanos(left as u64))? == Wake::Terminate {
                 return Ok(());
             }
@@ -551,6 +772,24 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
         let start = now_ns();
         while let Some(r) = res_s.recv()? {
             result = Some(r);
+        }
+        // lock-step: the result due now is waited for (in real time it is there or it missed)
+        if pace.lockstep() && det.pending_result() == Some(k) && request_out != Some(false) {
+            let until = now_ns() + LOCKSTEP_PATIENCE_NS;
+            loop {
+                // avoidance's timing record of the request's epoch: the result went out or never will
+                pace.poll_finished();
+                let avoid_done = pace.finished(1, k.saturating_sub(AVOID_PERIOD_CYCLES));
+                while let Some(r) = res_s.recv()? {
+                    result = Some(r);
+                }
+                if result.is_some_and(|r| r.apply_epoch >= k) || avoid_done || now_ns() >= until {
+                    break;
+                }
+                req_p.update_connections();
+                res_s.wait_notified(Duration::from_millis(20));
+                res_s.clear_wakeups();
+            }
         }
         while let Some(g) = gnd_s.recv()? {
             ground.push(g);
@@ -586,9 +825,12 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             cmd_p.send(c)?;
         }
         if let Some(req) = &o.request {
+            let mut out = false;
             for r in req_link.outgoing(*req, k) {
                 req_p.send(r)?;
+                out = true;
             }
+            request_out = Some(out);
         }
         tel_p.send(o.telemetry)?;
         for e in &o.events {
@@ -600,10 +842,11 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
         cp_p.send(det.checkpoint())?;
         let end = now_ns();
         let late_inputs = (acm.is_none() || vec.is_none()) as u32;
+        let dl = pace.deadline(rel, p);
         tim.send(TimingRecord {
-            flags: ((end > rel + p) as u32) | (late_inputs << 2),
+            flags: ((end > dl) as u32) | (late_inputs << 2),
             dropped: acm_gaps.take() + ivp_gaps.take(),
-            ..timing(0, k, rel, wake, start, end, rel + p, cfg.t0_ns)
+            ..timing(0, k, rel, wake, start, end, dl, cfg.t0_ns)
         })?;
         k += 1;
     }
@@ -637,11 +880,19 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
         .map_err(|e| BusError(format!("{e:?}")))?;
     let mut seq = 0u64;
     let mut inbox = FaultInbox::new(bus)?;
+    announce_ready(cfg, "avoid");
     let mut overrun = Overrun::default();
     let mut link = crate::faults::LinkFaults::<AvoidResult>::new("avoid_result");
-    let last = cfg.release_ns(cfg.cycles) + 1_000_000_000;
+    let last = if cfg.lockstep {
+        i64::MAX
+    } else {
+        cfg.release_ns(cfg.cycles) + 1_000_000_000
+    };
     while now_ns() < last {
-        match bus::wait(&ws, Duration::from_millis(200))? {
+        let wake = bus::wait(&ws, Duration::from_millis(50))?;
+        // a restarted detection is handed the last result (it may still be due)
+        res_p.update_connections();
+        match wake {
             Wake::Terminate => break,
             Wake::Timeout => continue,
             Wake::Data => {}
@@ -653,8 +904,12 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
             req = Some(r);
         }
         let Some(req) = req else { continue };
-        let rel = cfg.release_ns(req.header.epoch);
         let wake = now_ns();
+        let rel = if cfg.lockstep {
+            wake
+        } else {
+            cfg.release_ns(req.header.epoch)
+        };
         seq += 1;
         let r = cmt_core::avoid::avoid(&req, seq);
         for f in inbox.due(req.header.epoch) {
@@ -663,7 +918,11 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
         }
         overrun.burn();
         let end = now_ns();
-        let deadline = cfg.release_ns(req.apply_epoch);
+        let deadline = if cfg.lockstep {
+            NO_DEADLINE_NS
+        } else {
+            cfg.release_ns(req.apply_epoch)
+        };
         if end <= deadline {
             for m in link.outgoing(r, req.header.epoch) {
                 res_p.send(m)?;
@@ -696,25 +955,58 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
 
 fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
-    let cmd_s = bus.subscriber::<CmtCommand>(topics::COMMAND, topic_opts(16))?;
+    let cmd_s = bus.subscriber::<CmtCommand>(topics::COMMAND, source_opts())?;
     let out = bus.publisher::<PlantState>(topics::PLANT, topic_opts(64))?;
     let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    announce_ready(cfg, "plant");
     let Some(mut plant) = sv.plant else {
         // no plant in this scenario: nothing to do but stay alive until the end
-        let _ = sleep_until(bus, cfg.release_ns(cfg.cycles));
+        if cfg.lockstep {
+            while !matches!(
+                bus.node().wait(Duration::from_millis(200)),
+                Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+            ) {}
+        } else {
+            let _ = sleep_until(bus, cfg.release_ns(cfg.cycles));
+        }
         return Ok(());
     };
-    // a restarted plant continues from its last published state
-    if let Ok(own) = bus.subscriber::<PlantState>(topics::PLANT, topic_opts(64)) {
+    let mut controller = Controller::try_from(sc.limits.active).unwrap_or(Controller::Rcs);
+    let mut pace = Pace::new(cfg, bus)?;
+    let mut k0 = pace.start_epoch(cfg);
+    // a restarted plant continues from its last published state (the supervisor keeps a copy)
+    // (kept for the process's lifetime: a dropped publisher takes its unread samples with it)
+    let ev_p = bus.publisher::<Event>(topics::EVENTS, topic_opts(256))?;
+    if pace.restarted {
+        let store = bus.subscriber::<PlantState>(topics::PLANT_STORE, topic_opts(2))?;
+        let until = now_ns() + 300_000_000;
         let mut last = None;
-        while let Ok(Some(s)) = own.recv() {
-            last = Some(s);
-        }
-        if let Some(s) = last {
-            if let Ok(p) = cmt_plant::Plant::new(*plant.config(), s.q, s.w) {
-                plant = p;
+        while last.is_none() && now_ns() < until {
+            while let Ok(Some(s)) = store.recv() {
+                last = Some(s);
             }
+            std::thread::sleep(Duration::from_millis(2));
         }
+        let text =
+            match last.map(|s| (s, cmt_plant::Plant::resume(*plant.config(), &s, controller))) {
+                Some((s, Ok(p))) => {
+                    plant = p;
+                    if pace.lockstep() {
+                        // re-run every cycle after that state (their commands are in the topic's history)
+                        k0 = s.header.epoch;
+                    }
+                    format!(
+                        "plant restarted: resumed from its state of epoch {}",
+                        s.header.epoch
+                    )
+                }
+                Some((_, Err(e))) => format!(
+                    "plant restarted: its last state refused ({e:?}); starting from the scenario's"
+                ),
+                None => "plant restarted without a stored state: starting from the scenario's"
+                    .to_string(),
+            };
+        ev_p.send(Event::new(k0, Severity::WarningHi, EventKind::Fault, &text))?;
     }
     let ws = bus::waitset()?;
     let _g = ws
@@ -722,16 +1014,16 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
         .map_err(|e| BusError(format!("{e:?}")))?;
     let p = cfg.period_ns();
     let mut buf: BTreeMap<u64, CmtCommand> = BTreeMap::new();
-    let mut controller = Controller::try_from(sc.limits.active).unwrap_or(Controller::Rcs);
     let mut gaps = SeqGaps::default();
-    for k in cfg.current_epoch()..cfg.cycles {
-        let rel = cfg.release_ns(k);
-        if !sleep_until(bus, rel) {
+    for k in k0..cfg.cycles {
+        let Some(rel) = pace.follow(bus, cfg, k) else {
             break;
-        }
+        };
         let wake = now_ns();
-        let deadline = rel + p * 9 / 10;
+        let deadline = pace.input_deadline(rel, p, 9);
         loop {
+            pace.poll_finished();
+            let detect_done = pace.finished(0, k);
             cmd_s.clear_wakeups();
             while let Some(c) = cmd_s.recv()? {
                 gaps.see(c.header.seq);
@@ -739,13 +1031,18 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
                     buf.insert(c.header.epoch, c);
                 }
             }
-            if buf.contains_key(&k) {
+            if buf.contains_key(&k) || detect_done {
                 break;
             }
             let left = deadline - now_ns();
             if left <= 0 {
                 break;
             }
+            let left = if pace.lockstep() {
+                left.min(20_000_000)
+            } else {
+                left
+            };
             if bus::wait(&ws, Duration::from_nanos(left as u64))? == Wake::Terminate {
                 return Ok(());
             }
@@ -765,14 +1062,24 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
         let end = now_ns();
         tim.send(TimingRecord {
             dropped: gaps.take(),
-            ..timing(4, k, rel, wake, start, end, rel + p, cfg.t0_ns)
+            ..timing(
+                4,
+                k,
+                rel,
+                wake,
+                start,
+                end,
+                pace.deadline(rel, p),
+                cfg.t0_ns,
+            )
         })?;
     }
     Ok(())
 }
 
-fn controller_of(_c: &CmtCommand) -> Option<Controller> {
-    None
+/// The controller a command is to be followed with (none for an unknown code: keep the last).
+fn controller_of(c: &CmtCommand) -> Option<Controller> {
+    Controller::try_from(c.controller).ok()
 }
 
 /// Percentiles of a sample (nearest rank).
@@ -790,7 +1097,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     let ev_s = bus.subscriber::<Event>(topics::EVENTS, topic_opts(256))?;
     let pl_s = bus.subscriber::<PlantState>(topics::PLANT, topic_opts(64))?;
     let tim_s = bus.subscriber::<TimingRecord>(topics::TIMING, topic_opts(256))?;
-    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, topic_opts(16))?;
+    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, source_opts())?;
     let info: RunInfo = run_info(sc);
     let plant = info.plant;
     let mut rec = Recorder::create(&cfg.out, info).map_err(|e| BusError(e.to_string()))?;
@@ -821,7 +1128,15 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     let mut inputs_late = 0u64;
     let mut next = 0u64;
     let p = cfg.period_ns();
-    let give_up = cfg.release_ns(cfg.cycles) + 2_000_000_000 + 20 * p;
+    let mut give_up = cfg.release_ns(cfg.cycles) + 2_000_000_000 + 20 * p;
+    // lock-step: the recorder's progress is the run's clock
+    let prog_p = bus.publisher::<Progress>(topics::PROGRESS, topic_opts(4))?;
+    let mut prog_seq = 0u64;
+    let mut last_advance = now_ns();
+    announce_ready(cfg, "recorder");
+    if cfg.lockstep {
+        give_up = last_advance + 3 * LOCKSTEP_PATIENCE_NS;
+    }
     let mut terminate = false;
     let io = |e: std::io::Error| BusError(e.to_string());
     while next < cfg.cycles {
@@ -883,7 +1198,11 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
             }
             let have_t = tel.contains_key(&next);
             let have_p = !plant || pl.contains_key(&(next + 1));
-            let late = now > cfg.release_ns(next) + 4 * p;
+            let late = if cfg.lockstep {
+                now > last_advance + LOCKSTEP_PATIENCE_NS
+            } else {
+                now > cfg.release_ns(next) + 4 * p
+            };
             if have_t && (have_p || late) {
                 let t = tel
                     .remove(&next)
@@ -893,9 +1212,6 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
                     .map(|v| crate::sim::geos(&table, v))
                     .unwrap_or([None; MAX_CONSTRAINTS]);
                 rec.row(&t, pl.get(&(next + 1)), &g, false).map_err(io)?;
-                if t.request_released() {
-                    rec.count_avoid_cycle();
-                }
             } else if !have_t && (late || terminate) {
                 rec.gap_row(next, pl.get(&(next + 1))).map_err(io)?;
             } else {
@@ -904,6 +1220,15 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
             pl.retain(|e, _| *e > next);
             vecs.retain(|e, _| *e > next);
             next += 1;
+            if cfg.lockstep {
+                prog_seq += 1;
+                prog_p.send(Progress {
+                    rows: next,
+                    seq: prog_seq,
+                })?;
+                last_advance = now_ns();
+                give_up = last_advance + 3 * LOCKSTEP_PATIENCE_NS;
+            }
         }
         if now > give_up || (terminate && next >= cfg.cycles) {
             break;
@@ -935,6 +1260,14 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     }
     rec.summary_extra("realtime", Value::Object(rt));
     rec.summary_extra("transport", json!("iceoryx2"));
+    rec.summary_extra(
+        "clock",
+        json!(if cfg.lockstep {
+            "lockstep"
+        } else {
+            "monotonic"
+        }),
+    );
     rec.summary_extra("inputs_late", json!(inputs_late));
     rec.summary_extra("speed", json!(cfg.speed));
     rec.summary_extra(
@@ -950,23 +1283,14 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     Ok(())
 }
 
-trait Released {
-    fn request_released(&self) -> bool;
-}
-
-impl Released for DetectTelemetry {
-    fn request_released(&self) -> bool {
-        self.cmd.flags & cmd_flags::ENGAGED != 0
-            && self.header.epoch.is_multiple_of(AVOID_PERIOD_CYCLES)
-    }
-}
-
 /// Options of `cmt run`.
 pub struct RunOpts {
     pub speed: f64,
     pub rt: RtOpts,
     /// Restart a service that dies (default true).
     pub restart: bool,
+    /// Lock-step clock (see [`Pace`]).
+    pub lockstep: bool,
 }
 
 fn spawn(name: &str, dir: &Path) -> std::io::Result<Child> {
@@ -1036,6 +1360,7 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         speed: opts.speed,
         cycles: cycles(&sc),
         rt: opts.rt,
+        lockstep: opts.lockstep,
     };
     std::fs::write(out.join("run.json"), cfg.to_json().to_string()).map_err(|e| e.to_string())?;
     let bus = Bus::open(&run_id, "supervisor").map_err(|e| e.to_string())?;
@@ -1058,6 +1383,22 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         .publisher::<DetectCheckpoint>(topics::CHECKPOINT_STORE, topic_opts(2))
         .map_err(|e| e.to_string())?;
     let mut last_cp: Option<DetectCheckpoint> = None;
+    let pl_s = bus
+        .subscriber::<PlantState>(topics::PLANT, topic_opts(64))
+        .map_err(|e| e.to_string())?;
+    let pl_store = bus
+        .publisher::<PlantState>(topics::PLANT_STORE, topic_opts(2))
+        .map_err(|e| e.to_string())?;
+    let mut last_pl: Option<PlantState> = None;
+    // lock-step: where the run is (rows written), for timed ground commands, faults and restarts
+    let prog_s = bus
+        .subscriber::<Progress>(topics::PROGRESS, topic_opts(4))
+        .map_err(|e| e.to_string())?;
+    let mut rows = 0u64;
+    let rel_p = bus
+        .publisher::<Progress>(topics::RELEASE, topic_opts(4))
+        .map_err(|e| e.to_string())?;
+    let (mut bound, mut bound_seq, mut bound_sent_at) = (0u64, 0u64, 0i64);
     let fault_p = bus
         .publisher::<FaultCommand>(
             topics::FAULT,
@@ -1101,15 +1442,44 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         .collect();
     sched.reverse();
     let end = cfg.release_ns(cfg.cycles) + 2 * cfg.period_ns();
-    let hard_end = end + 10_000_000_000;
+    let hard_end = if cfg.lockstep {
+        // no faster than real time, plus start-up and patience
+        now_ns() + cfg.cycles as i64 * (DETECT_PERIOD_S * 1e9) as i64 + 60_000_000_000
+    } else {
+        end + 10_000_000_000
+    };
     let mut last_cleanup = 0i64;
     let mut stopped: BTreeMap<String, bool> = BTreeMap::new();
     loop {
         let now = now_ns();
+        prog_s.clear_wakeups();
+        while let Ok(Some(p)) = prog_s.recv() {
+            rows = rows.max(p.rows);
+        }
+        // the current epoch: by the clock, or in lock-step by the recorder's progress
+        let epoch_now = if cfg.lockstep {
+            rows
+        } else {
+            cfg.current_epoch()
+        };
+        // lock-step: the release bound about to be published (once every service is up)
+        let next_bound = if cfg.lockstep && (bound > 0 || all_ready(&cfg)) {
+            (rows + LOCKSTEP_LEAD).min(cfg.cycles)
+        } else {
+            bound
+        };
+        // is epoch `e` within `lead` (ns; in lock-step 16 cycles when non-zero) of its release?
+        let due = |e: u64, lead: i64| {
+            if cfg.lockstep {
+                e < next_bound + if lead > 0 { 16 } else { 0 }
+            } else {
+                now >= cfg.release_ns(e) - lead
+            }
+        };
         while let Some((e, c)) = sched.last().copied() {
             // well ahead of its epoch (detection holds it until then): four cycles or 200 ms
             let lead = (4 * cfg.period_ns()).max(200_000_000);
-            if now >= cfg.release_ns(e) - lead {
+            if due(e, lead) {
                 let _ = gnd_p.send(c);
                 sched.pop();
             } else {
@@ -1124,13 +1494,19 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         if let Some(cp) = &last_cp {
             let _ = cp_store.send(*cp);
         }
+        while let Ok(Some(s)) = pl_s.recv() {
+            last_pl = Some(s);
+        }
+        if let Some(s) = &last_pl {
+            let _ = pl_store.send(*s);
+        }
         while let Some((e, f)) = faults.last().cloned() {
             let lead = if f.kind.needs_processes() {
                 0
             } else {
                 (4 * cfg.period_ns()).max(200_000_000)
             };
-            if now < cfg.release_ns(e) - lead {
+            if !due(e, lead) {
                 break;
             }
             faults.pop();
@@ -1162,6 +1538,16 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
                 }
             }
         }
+        // lock-step: release the next cycles now that everything due before them has gone out
+        if cfg.lockstep && (next_bound > bound || (bound > 0 && now - bound_sent_at > 20_000_000)) {
+            bound = next_bound;
+            bound_seq += 1;
+            let _ = rel_p.send(Progress {
+                rows: bound,
+                seq: bound_seq,
+            });
+            bound_sent_at = now;
+        }
         conts.retain(|(at, p, _)| {
             if now >= *at {
                 // SAFETY: signal to our own child.
@@ -1174,14 +1560,16 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         let mut changed = false;
         for (name, child) in kids.iter_mut() {
             if let Ok(Some(status)) = child.try_wait() {
-                let finished =
-                    now >= end || (name == "recorder" && out.join("recorder.done").exists());
+                // a clean exit is a service that finished its cycles
+                let finished = status.success()
+                    || (!cfg.lockstep && now >= end)
+                    || (name == "recorder" && out.join("recorder.done").exists())
+                    || (cfg.lockstep && rows >= cfg.cycles);
                 if finished || !opts.restart {
                     continue;
                 }
-                let k = cfg.current_epoch();
                 let _ = ev_p.send(Event::new(
-                    k,
+                    epoch_now,
                     Severity::WarningHi,
                     EventKind::Fault,
                     &format!(
@@ -1199,7 +1587,7 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
                 let was = stopped.insert(name.clone(), st).unwrap_or(false);
                 if st != was {
                     let _ = ev_p.send(Event::new(
-                        cfg.current_epoch(),
+                        epoch_now,
                         if st {
                             Severity::WarningHi
                         } else {
@@ -1222,7 +1610,7 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
             let (n, _) = bus.cleanup_dead_nodes();
             if n > 0 {
                 let _ = ev_p.send(Event::new(
-                    cfg.current_epoch(),
+                    epoch_now,
                     Severity::ActivityLo,
                     EventKind::Info,
                     &format!("dead-node cleanup removed {n} node(s)"),
@@ -1231,10 +1619,17 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
             last_cleanup = now;
         }
         let rec_done = out.join("recorder.done").exists();
-        if (now >= end && rec_done) || now >= hard_end {
+        if ((now >= end || cfg.lockstep) && rec_done) || now >= hard_end {
             break;
         }
-        if !sleep_until(&bus, now + 10_000_000) {
+        if cfg.lockstep {
+            prog_s.wait_notified(Duration::from_millis(10));
+            if let Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) =
+                bus.node().wait(Duration::ZERO)
+            {
+                break;
+            }
+        } else if !sleep_until(&bus, now + 10_000_000) {
             break;
         }
     }
@@ -1359,6 +1754,28 @@ pub fn cpu_load(seconds: f64, threads: u32) -> Vec<std::thread::JoinHandle<()>> 
         .collect()
 }
 
+/// The epoch a live run is at: by the clock, or in lock-step the recorder's latest progress.
+fn live_epoch(cfg: &RunConfig, bus: &Bus) -> u64 {
+    if !cfg.lockstep {
+        return cfg.current_epoch();
+    }
+    let Ok(sub) = bus.subscriber::<Progress>(topics::PROGRESS, topic_opts(4)) else {
+        return 0;
+    };
+    let until = now_ns() + 300_000_000;
+    let mut rows = 0;
+    while now_ns() < until {
+        while let Ok(Some(p)) = sub.recv() {
+            rows = rows.max(p.rows);
+        }
+        if rows > 0 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    rows
+}
+
 /// `cmt fault DIR FAULT…`: inject a fault into the live run writing DIR (syntax: [`crate::faults`]).
 pub fn fault(dir: &Path, words: &[String]) -> Result<String, String> {
     use crate::faults::Kind;
@@ -1370,7 +1787,7 @@ pub fn fault(dir: &Path, words: &[String]) -> Result<String, String> {
     let ev_p = bus
         .publisher::<Event>(topics::EVENTS, topic_opts(256))
         .map_err(|e| e.to_string())?;
-    let k = cfg.current_epoch();
+    let k = live_epoch(&cfg, &bus);
     let pid = || -> Result<i32, String> {
         let t = std::fs::read_to_string(dir.join("processes.json"))
             .map_err(|e| format!("bad input: processes.json: {e}"))?;

@@ -1,4 +1,6 @@
-//! The multi-process testbed (`cmt run`) end to end: identical to `cmt sim` when no deadline is missed,
+//! The multi-process testbed (`cmt run`) end to end: byte-identical to `cmt sim` under the lock-step
+//! clock (also with every service killed and link faults), identical at speed 20 when no deadline is
+//! missed and every miss accounted for otherwise,
 //! parallel runs do not collide, a killed service is restarted, a stopped one is reported, ground
 //! commands on a live run are accepted or rejected with the table unchanged.
 
@@ -97,8 +99,79 @@ fn signal(pid: u64, sig: &str) {
     assert!(st.success());
 }
 
+fn start_lockstep(scenario: &str, out: &Path) -> Child {
+    Command::new(bin())
+        .args(["run", scenario, "--lockstep", "--out"])
+        .arg(out)
+        .current_dir(root())
+        .spawn()
+        .unwrap()
+}
+
+fn sorted_events(dir: &Path, keep: impl Fn(&Value) -> bool) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
+    let mut v: Vec<String> = text
+        .lines()
+        .filter(|l| keep(&serde_json::from_str::<Value>(l).unwrap()))
+        .map(str::to_string)
+        .collect();
+    v.sort();
+    v
+}
+
+/// The lock-step clock: the same processes and topics, released by the data flow instead of the
+/// clock, reproduce `cmt sim` byte for byte — also with every service killed once and link faults
+/// (tests/data/lockstep_faults.toml): restarted detection resumes from its checkpoint, the plant from
+/// its stored state, the sources republish, and a message a link fault withheld is known to be lost.
 #[test]
-fn run_equals_sim_at_speed_20() {
+fn lockstep_run_equals_sim_byte_for_byte() {
+    let _g = serial();
+    for sc in [
+        "tests/data/short_cone.toml",
+        "tests/data/short_dynamic.toml",
+        "tests/data/lockstep_faults.toml",
+    ] {
+        let name = Path::new(sc)
+            .file_stem()
+            .unwrap()
+            .to_string_lossy()
+            .to_string();
+        let (s_dir, r_dir) = (
+            tmp(&format!("ls-sim-{name}")),
+            tmp(&format!("ls-run-{name}")),
+        );
+        sim(sc, &s_dir);
+        let st = start_lockstep(sc, &r_dir).wait().unwrap();
+        assert_eq!(st.code(), Some(0), "{sc}: cmt run --lockstep failed");
+        let a = std::fs::read(s_dir.join("telemetry.csv")).unwrap();
+        let b = std::fs::read(r_dir.join("telemetry.csv")).unwrap();
+        assert!(a == b, "{sc}: lock-step telemetry differs from sim");
+        let s = summary(&r_dir);
+        assert_eq!(s["clock"], "lockstep");
+        assert_eq!(s["cycles"], summary(&s_dir)["cycles"], "{sc}");
+        // the same events, apart from the process faults only a testbed has
+        let algo = |e: &Value| e["kind"] != "fault";
+        assert_eq!(
+            sorted_events(&s_dir, algo),
+            sorted_events(&r_dir, algo),
+            "{sc}: events differ"
+        );
+        if name == "lockstep_faults" {
+            let ev = std::fs::read_to_string(r_dir.join("events.jsonl")).unwrap();
+            for p in ["avoid", "detect", "plant", "ivp", "acm"] {
+                assert!(ev.contains(&format!("process {p} (pid")), "{p}: no restart");
+            }
+            assert!(ev.contains("detection restarted: resumed from its checkpoint"));
+            assert!(ev.contains("plant restarted: resumed from its state"));
+        }
+    }
+}
+
+/// At speed 20 a cycle is 6.25 ms: on a shared machine a deadline may be missed. A run without a miss
+/// equals `cmt sim`; a run with misses must account for every one of them (a deadline-miss event per
+/// miss, a marked gap row for every skipped detection cycle, a row for every cycle) — both can fail.
+#[test]
+fn run_at_speed_20_equals_sim_or_accounts_for_its_misses() {
     let _g = serial();
     for sc in [
         "tests/data/short_cone.toml",
@@ -114,30 +187,75 @@ fn run_equals_sim_at_speed_20() {
             tmp(&format!("eq-run-{name}")),
         );
         sim(sc, &s_dir);
-        // the comparison holds for a run with no deadline missed and no input late; a shared machine
-        // can spoil one run, so one retry is allowed before the test fails
-        let mut s = Value::Null;
-        for attempt in 0..2 {
-            let _ = std::fs::remove_dir_all(&r_dir);
-            let st = start_run(sc, &r_dir, "20").wait().unwrap();
-            assert_eq!(st.code(), Some(0), "{sc}: cmt run failed");
-            s = summary(&r_dir);
-            if misses(&s) == 0 && s["inputs_late"] == 0 && s["cycles"]["gaps"] == 0 {
-                break;
-            }
-            eprintln!(
-                "{sc}: attempt {attempt} had misses or late inputs: {}",
-                s["deadline_misses"]
+        let st = start_run(sc, &r_dir, "20").wait().unwrap();
+        assert_eq!(st.code(), Some(0), "{sc}: cmt run failed");
+        let s = summary(&r_dir);
+        let cycles = summary(&s_dir)["cycles"]["rows"].clone();
+        assert_eq!(s["cycles"]["rows"], cycles, "{sc}: a row for every cycle");
+        assert_eq!(s["clock"], "monotonic");
+        let gaps = s["cycles"]["gaps"].as_u64().unwrap();
+        if misses(&s) == 0 && s["inputs_late"] == 0 && gaps == 0 {
+            assert_eq!(
+                command_columns(&s_dir),
+                command_columns(&r_dir),
+                "{sc}: run and sim differ"
             );
+        } else {
+            eprintln!(
+                "{sc}: {} misses, {} late inputs, {gaps} gaps on this machine: checking they are accounted for",
+                misses(&s),
+                s["inputs_late"]
+            );
+            // every skipped detection cycle is reported ("cycles a..b skipped") and is a gap row
+            let ev = std::fs::read_to_string(r_dir.join("events.jsonl")).unwrap();
+            let skipped: u64 = ev
+                .lines()
+                .filter_map(|l| {
+                    let m = serde_json::from_str::<Value>(l).unwrap()["message"]
+                        .as_str()?
+                        .to_string();
+                    let r = m
+                        .split("cycles ")
+                        .nth(1)?
+                        .split(" skipped")
+                        .next()?
+                        .to_string();
+                    let (a, b) = r.split_once("..")?;
+                    Some(b.parse::<u64>().ok()? - a.parse::<u64>().ok()?)
+                })
+                .sum();
+            assert_eq!(skipped, gaps, "{sc}: skipped cycles reported vs gap rows");
+            let tel = std::fs::read_to_string(r_dir.join("telemetry.csv")).unwrap();
+            let mut lines = tel.lines();
+            let gi = lines
+                .next()
+                .unwrap()
+                .split(',')
+                .position(|h| h == "gap")
+                .unwrap();
+            let marked = lines.filter(|l| l.split(',').nth(gi) == Some("1")).count() as u64;
+            assert_eq!(marked, gaps, "{sc}: gap rows marked");
+            // timing.csv flags the same misses the summary counts
+            let timing = std::fs::read_to_string(r_dir.join("timing.csv")).unwrap();
+            let flagged = |task: &str| {
+                timing
+                    .lines()
+                    .skip(1)
+                    .filter(|l| {
+                        let f: Vec<&str> = l.split(',').collect();
+                        f[0] == task && (f[6] == "1" || f[7] == "1")
+                    })
+                    .count() as u64
+            };
+            let t = &s["timing"];
+            for task in ["detect", "avoid"] {
+                assert_eq!(
+                    flagged(task),
+                    t[task]["misses"].as_u64().unwrap() + t[task]["slips"].as_u64().unwrap(),
+                    "{sc}: {task} misses in timing.csv vs summary"
+                );
+            }
         }
-        assert_eq!(misses(&s), 0, "{sc}: deadline misses {s:#}");
-        assert_eq!(s["inputs_late"], 0, "{sc}: late inputs");
-        assert_eq!(s["cycles"]["gaps"], 0);
-        assert_eq!(
-            command_columns(&s_dir),
-            command_columns(&r_dir),
-            "{sc}: run and sim differ"
-        );
         // timing is reported for both tasks
         for t in ["detect", "avoid"] {
             assert!(

@@ -754,7 +754,7 @@ pub mod cmd_flags {
 
 /// CMT → controller: the command for one epoch.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("cmt.CmtCommand.v1")]
+#[type_name("cmt.CmtCommand.v2")]
 #[repr(C)]
 pub struct CmtCommand {
     pub header: Header,
@@ -763,6 +763,9 @@ pub struct CmtCommand {
     pub mode: u32,
     /// [`cmd_flags`] bits.
     pub flags: u32,
+    /// [`Controller`] code in force (the controller follows this command with that controller's limits).
+    pub controller: u32,
+    pub _pad: u32,
 }
 
 /// Controller/plant state for one epoch.
@@ -927,6 +930,18 @@ pub struct TimingRecord {
     pub start_ns: i64,
     pub end_ns: i64,
     pub deadline_ns: i64,
+}
+
+/// Lock-step pacing of a testbed run (`cmt run --lockstep`): the recorder publishes how many telemetry
+/// rows it has written, and the sources (ACM, IVP) release cycle `k` only once row `k - LEAD` is written,
+/// so the clock is the data flow itself rather than CLOCK_MONOTONIC.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cmt.Progress.v1")]
+#[repr(C)]
+pub struct Progress {
+    /// Rows written so far: every epoch below this one is complete.
+    pub rows: u64,
+    pub seq: u64,
 }
 
 #[cfg(test)]

@@ -701,6 +701,8 @@ impl Detection {
             state: out,
             mode: self.mode.code(),
             flags,
+            controller: self.limits.active,
+            _pad: 0,
         };
         tel.header = Header::new(k, self.seq);
         tel.cmd = o.cmd;
@@ -917,6 +919,11 @@ pub fn empty_telemetry() -> DetectTelemetry {
 
 impl Detection {
     /// The state to resume from after a restart ([`Detection::restore`]).
+    /// The epoch at which the outstanding avoidance result is due, if one is.
+    pub fn pending_result(&self) -> Option<u64> {
+        self.pending
+    }
+
     pub fn checkpoint(&self) -> ipc_types::DetectCheckpoint {
         use ipc_types::DetectCheckpoint;
         let mut cp = DetectCheckpoint {

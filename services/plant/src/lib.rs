@@ -281,6 +281,25 @@ impl Plant {
         })
     }
 
+    /// A plant resuming from a state it published (a restarted controller/plant process): the attitude
+    /// and rate exactly as published (no re-normalisation), the published sequence number, and the
+    /// published state standing for the last command until a new one arrives.
+    pub fn resume(
+        cfg: PlantConfig,
+        s: &PlantState,
+        controller: Controller,
+    ) -> Result<Plant, PlantError> {
+        let mut p = Plant::new(cfg, s.q, s.w)?;
+        p.r = Rot::new_unchecked(Quaternion::new(s.q[3], s.q[0], s.q[1], s.q[2]));
+        p.w = v3(&s.w);
+        p.last.r = p.r;
+        p.fresh = false;
+        p.controller = controller;
+        p.torque = v3(&s.torque);
+        p.seq = s.header.seq;
+        Ok(p)
+    }
+
     /// One 125 ms cycle following `cmd` (the command for `cmd.header.epoch`) with `controller`'s torque
     /// limits. A command that fails [`AttitudeState::validate`] is not used: the last command is
     /// extrapolated instead, as in [`Plant::step_missing`], and the state is flagged `extrapolated`.
