@@ -58,6 +58,19 @@ pub fn run_root(run_id: &str) -> String {
     format!("/tmp/cmt-iox2/{run_id}/")
 }
 
+/// The run's files in /dev/shm (iceoryx2 names them `<prefix><hash>…`, the prefix being `cmt_<run id>_`).
+pub fn shm_files(run_id: &str) -> Vec<std::path::PathBuf> {
+    let prefix = format!("cmt_{run_id}_");
+    std::fs::read_dir("/dev/shm")
+        .map(|rd| {
+            rd.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .map(|e| e.path())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 /// One process's connection to a run.
 pub struct Bus {
     node: Node<ipc::Service>,
@@ -190,9 +203,13 @@ impl Bus {
         (s.cleanups, s.failed_cleanups)
     }
 
-    /// Delete a finished run's root path (best effort).
+    /// Delete a finished run's root path and its shared-memory files (best effort; iceoryx2 removes what
+    /// its live nodes own, this catches what killed processes left).
     pub fn remove_run_files(run_id: &str) {
         let _ = std::fs::remove_dir_all(run_root(run_id));
+        for f in shm_files(run_id) {
+            let _ = std::fs::remove_file(f);
+        }
     }
 }
 
@@ -206,6 +223,12 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Publisher<T> {
     pub fn send(&self, v: T) -> Result<(), BusError> {
         self.p.send_copy(v).map_err(err("send"))?;
         self.n.notify().map_err(err("notify"))?;
+        Ok(())
+    }
+
+    /// Publish without waking the listeners (busy-polling consumers).
+    pub fn send_quiet(&self, v: T) -> Result<(), BusError> {
+        self.p.send_copy(v).map_err(err("send"))?;
         Ok(())
     }
 

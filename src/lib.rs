@@ -1,5 +1,6 @@
 //! cmt: the Constraint Monitor testbed (scenario files, ground command syntax, the `cmt` CLI).
 
+pub mod bench;
 pub mod bus;
 pub mod campaign;
 pub mod faults;

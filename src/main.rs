@@ -81,6 +81,25 @@ enum Command {
         #[arg(required = true, num_args = 1.., allow_hyphen_values = true)]
         fault: Vec<String>,
     },
+    /// The timing and latency benchmarks: raw iceoryx2 hop baselines, our ACM → controller path,
+    /// periodic-task timing under SCHED_FIFO/SCHED_OTHER idle and loaded, compute cost, sim and run
+    /// speed, memory; writes DIR/BENCH.md, DIR/bench.json and latency pictures.
+    Bench {
+        /// Directory to write.
+        #[arg(long)]
+        out: PathBuf,
+        /// About a minute instead of the full run (over ten minutes).
+        #[arg(long)]
+        quick: bool,
+    },
+    /// The echo side of the bench's raw ping-pong (started by `cmt bench`).
+    #[command(hide = true)]
+    BenchPong {
+        #[arg(long)]
+        run: String,
+        #[arg(long)]
+        mode: String,
+    },
     /// One testbed service process (started by `cmt run`).
     #[command(hide = true)]
     Service {
@@ -174,6 +193,24 @@ fn main() -> ExitCode {
             Err(e) => Outcome::Internal(e),
         },
         Command::Service { name, run } => return cmt::testbed::service_main(&name, &run),
+        Command::BenchPong { run, mode } => match cmt::bench::pong_main(&run, &mode) {
+            Ok(()) => Outcome::Ok,
+            Err(e) => Outcome::Internal(e),
+        },
+        Command::Bench { out, quick } => match cmt::bench::main(&cmt::bench::BenchOpts {
+            out: out.clone(),
+            quick,
+        }) {
+            Ok(_) => {
+                println!(
+                    "benchmarks written: {}/BENCH.md, {}/bench.json",
+                    out.display(),
+                    out.display()
+                );
+                Outcome::Ok
+            }
+            Err(e) => Outcome::Internal(e),
+        },
     };
     match outcome {
         Outcome::Ok => ExitCode::SUCCESS,

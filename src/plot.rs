@@ -506,11 +506,11 @@ fn mode_color(m: &str) -> RGBColor {
     }
 }
 
-fn font(size: u32) -> TextStyle<'static> {
+pub(crate) fn font(size: u32) -> TextStyle<'static> {
     (FONT, size).into_font().color(&BLACK)
 }
 
-fn bold(size: u32) -> TextStyle<'static> {
+pub(crate) fn bold(size: u32) -> TextStyle<'static> {
     (FONT, size, FontStyle::Bold).into_font().color(&BLACK)
 }
 
@@ -540,7 +540,7 @@ pub fn fmt_num(x: f64) -> String {
 }
 
 /// Axis tick label: short, no trailing zeros, `k` for thousands from 10 000 on.
-fn tick(v: &f64) -> String {
+pub(crate) fn tick(v: &f64) -> String {
     let x = *v;
     let a = x.abs();
     if (1e4..1e9).contains(&a) && (x / 1000.0).fract() == 0.0 {
@@ -564,7 +564,7 @@ fn trim0(s: &str) -> String {
 
 /// Axis with explicit ticks: linear, logarithmic or symmetric-logarithmic (linear within ±c).
 #[derive(Clone, Debug)]
-struct Axis {
+pub(crate) struct Axis {
     lo: f64,
     hi: f64,
     scale: Scale,
@@ -587,7 +587,7 @@ impl Axis {
         }
     }
 
-    fn log(lo: f64, hi: f64) -> Axis {
+    pub(crate) fn log(lo: f64, hi: f64) -> Axis {
         let mut ticks = Vec::new();
         let (e0, e1) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
         let decades = hi.log10() - lo.log10();

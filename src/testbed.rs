@@ -244,7 +244,7 @@ impl Pace {
     fn release(&mut self, bus: &Bus, cfg: &RunConfig, k: u64, idle: impl Fn()) -> Option<i64> {
         if !self.lockstep() {
             let rel = cfg.release_ns(k);
-            return sleep_until(bus, rel).then_some(rel);
+            return release_precisely(bus, rel, cfg.period_ns()).then_some(rel);
         }
         loop {
             self.poll();
@@ -279,13 +279,19 @@ impl Pace {
         self.lockstep() && self.finished[task] > k
     }
 
-    /// Release of a data-driven cycle `k` (detection, plant): its wall-clock release, or in lock-step now.
+    /// Release of a data-driven cycle `k` (detection, plant): its release time without sleeping (the
+    /// task blocks on its inputs' notifications, which cannot come before their producers' release), or in
+    /// lock-step now. None on a termination request.
     fn follow(&self, bus: &Bus, cfg: &RunConfig, k: u64) -> Option<i64> {
+        if let Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) =
+            bus.node().wait(Duration::ZERO)
+        {
+            return None;
+        }
         if self.lockstep() {
             return Some(now_ns());
         }
-        let rel = cfg.release_ns(k);
-        sleep_until(bus, rel).then_some(rel)
+        Some(cfg.release_ns(k))
     }
 
     /// When a cycle released at `rel` stops waiting for its inputs: `tenths` of a period, or in lock-step
@@ -308,13 +314,30 @@ impl Pace {
     }
 }
 
+/// Sleep until shortly before `t_ns`, then spin to it: a timer wake-up on a virtual machine can be
+/// hundreds of µs late, a spin is not. The spin window is 1.5 ms, at most an eighth of the period.
+fn release_precisely(bus: &Bus, t_ns: i64, period_ns: i64) -> bool {
+    let spin = (period_ns / 8).min(1_500_000);
+    if !sleep_until(bus, t_ns - spin) {
+        return false;
+    }
+    while now_ns() < t_ns {
+        std::hint::spin_loop();
+    }
+    true
+}
+
 /// Scheduling priorities (SCHED_FIFO) by role: detection above the controller above ACM/IVP above
 /// the recorder above avoidance (SPEC §7: avoidance is the background task).
 fn priority(role: &str) -> i32 {
     match role {
+        // the controller preempts detection the moment its command is published (the rest of detection's
+        // cycle, telemetry and checkpoint, is not on the command path)
+        "plant" => 85,
         "detect" => 80,
-        "plant" => 70,
-        "acm" | "ivp" => 60,
+        // at a release IVP publishes before ACM, so detection starts on ACM's command
+        "ivp" => 61,
+        "acm" => 60,
         "recorder" => 40,
         "avoid" => 30,
         _ => 20,
@@ -407,6 +430,7 @@ fn timing(
         start_ns: start - t0,
         end_ns: end - t0,
         deadline_ns: deadline - t0,
+        out_ns: start - t0,
     }
 }
 
@@ -551,20 +575,16 @@ fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
         for f in inbox.due(k) {
             link.arm(&f);
         }
-        for m in link.outgoing(sv.acm.command(k, k + 1), k) {
+        let msgs = link.outgoing(sv.acm.command(k, k + 1), k);
+        let out_t = now_ns();
+        for m in msgs {
             out.send(m)?;
         }
         let end = now_ns();
-        tim.send(timing(
-            2,
-            k,
-            rel,
-            wake,
-            wake,
-            end,
-            pace.deadline(rel, p),
-            cfg.t0_ns,
-        ))?;
+        tim.send(TimingRecord {
+            out_ns: out_t - cfg.t0_ns,
+            ..timing(2, k, rel, wake, wake, end, pace.deadline(rel, p), cfg.t0_ns)
+        })?;
     }
     Ok(())
 }
@@ -589,20 +609,16 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
             link.arm(&f);
             ivp_faults.arm(&f, k, &v);
         }
-        for m in link.outgoing(ivp_faults.apply(v, k), k) {
+        let msgs = link.outgoing(ivp_faults.apply(v, k), k);
+        let out_t = now_ns();
+        for m in msgs {
             out.send(m)?;
         }
         let end = now_ns();
-        tim.send(timing(
-            3,
-            k,
-            rel,
-            wake,
-            wake,
-            end,
-            pace.deadline(rel, p),
-            cfg.t0_ns,
-        ))?;
+        tim.send(TimingRecord {
+            out_ns: out_t - cfg.t0_ns,
+            ..timing(3, k, rel, wake, wake, end, pace.deadline(rel, p), cfg.t0_ns)
+        })?;
     }
     Ok(())
 }
@@ -821,7 +837,9 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             req_link.arm(&f);
         }
         overrun.burn();
-        for c in cmd_link.outgoing(o.cmd, k) {
+        let cmds = cmd_link.outgoing(o.cmd, k);
+        let out_t = now_ns();
+        for c in cmds {
             cmd_p.send(c)?;
         }
         if let Some(req) = &o.request {
@@ -846,7 +864,9 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
         tim.send(TimingRecord {
             flags: ((end > dl) as u32) | (late_inputs << 2),
             dropped: acm_gaps.take() + ivp_gaps.take(),
-            ..timing(0, k, rel, wake, start, end, dl, cfg.t0_ns)
+            out_ns: out_t - cfg.t0_ns,
+            // an event-driven task wakes when its inputs are complete
+            ..timing(0, k, rel, start.max(rel), start, end, dl, cfg.t0_ns)
         })?;
         k += 1;
     }
@@ -923,6 +943,7 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
         } else {
             cfg.release_ns(req.apply_epoch)
         };
+        let out_t = now_ns();
         if end <= deadline {
             for m in link.outgoing(r, req.header.epoch) {
                 res_p.send(m)?;
@@ -939,16 +960,19 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
                 ),
             ))?;
         }
-        tim.send(timing(
-            1,
-            req.header.epoch,
-            rel,
-            wake,
-            wake,
-            end,
-            deadline,
-            cfg.t0_ns,
-        ))?;
+        tim.send(TimingRecord {
+            out_ns: out_t - cfg.t0_ns,
+            ..timing(
+                1,
+                req.header.epoch,
+                rel,
+                wake,
+                wake,
+                end,
+                deadline,
+                cfg.t0_ns,
+            )
+        })?;
     }
     Ok(())
 }
@@ -1019,7 +1043,6 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
         let Some(rel) = pace.follow(bus, cfg, k) else {
             break;
         };
-        let wake = now_ns();
         let deadline = pace.input_deadline(rel, p, 9);
         loop {
             pace.poll_finished();
@@ -1058,15 +1081,17 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
             None => plant.step_missing(k),
         };
         buf.retain(|e, _| *e > k);
+        let out_t = now_ns();
         out.send(st)?;
         let end = now_ns();
         tim.send(TimingRecord {
             dropped: gaps.take(),
+            out_ns: out_t - cfg.t0_ns,
             ..timing(
                 4,
                 k,
                 rel,
-                wake,
+                start.max(rel),
                 start,
                 end,
                 pace.deadline(rel, p),
@@ -1107,7 +1132,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     use std::io::Write;
     let _ = writeln!(
         tcsv,
-        "task,epoch,release_s,wake_latency_us,exec_us,response_us,deadline_miss,slip"
+        "task,epoch,release_s,wake_latency_us,exec_us,response_us,deadline_miss,slip,start_us,out_us"
     );
     let ws = bus::waitset()?;
     let _g = ws
@@ -1181,12 +1206,14 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
             }
             let _ = writeln!(
                 tcsv,
-                "{},{},{},{lat},{exec},{resp},{},{}",
+                "{},{},{},{lat},{exec},{resp},{},{},{},{}",
                 TASKS[i],
                 t.epoch,
                 t.release_ns as f64 / 1e9 * cfg.speed,
                 t.flags & 1,
-                (t.flags >> 1) & 1
+                (t.flags >> 1) & 1,
+                t.start_ns as f64 / 1e3,
+                t.out_ns as f64 / 1e3
             );
         }
         let now = now_ns();
@@ -1670,21 +1697,32 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
 }
 
 /// Remove root paths of earlier runs whose supervisor is gone.
-fn cleanup_stale_runs() {
-    let Ok(rd) = std::fs::read_dir("/tmp/cmt-iox2") else {
-        return;
+pub fn cleanup_stale_runs() {
+    // run ids start with the supervisor pid in hex, followed by 8 hex digits of the clock
+    let dead = |id: &str| {
+        id.len() > 8
+            && u32::from_str_radix(&id[..id.len() - 8], 16)
+                .is_ok_and(|pid| !Path::new(&format!("/proc/{pid}")).exists())
     };
-    for e in rd.flatten() {
-        let name = e.file_name().to_string_lossy().to_string();
-        // run ids start with the supervisor pid in hex, followed by 8 hex digits of the clock
-        if name.len() <= 8 {
-            continue;
+    if let Ok(rd) = std::fs::read_dir("/tmp/cmt-iox2") {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if dead(&name) {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
         }
-        let Ok(pid) = u32::from_str_radix(&name[..name.len() - 8], 16) else {
-            continue;
-        };
-        if !Path::new(&format!("/proc/{pid}")).exists() {
-            let _ = std::fs::remove_dir_all(e.path());
+    }
+    // shared memory left by killed processes of those runs: /dev/shm/cmt_<run id>_…
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            let id = name
+                .strip_prefix("cmt_")
+                .and_then(|r| r.split('_').next())
+                .unwrap_or("");
+            if dead(id) {
+                let _ = std::fs::remove_file(e.path());
+            }
         }
     }
 }

@@ -913,7 +913,7 @@ impl Event {
 
 /// Timing of one task cycle (cFS scheduler / F Prime rate-group vocabulary), ns since the run epoch.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("cmt.TimingRecord.v1")]
+#[type_name("cmt.TimingRecord.v2")]
 #[repr(C)]
 pub struct TimingRecord {
     pub epoch: u64,
@@ -930,6 +930,9 @@ pub struct TimingRecord {
     pub start_ns: i64,
     pub end_ns: i64,
     pub deadline_ns: i64,
+    /// When the task started publishing its primary output (ACM command, vectors, CMT command, result,
+    /// plant state): hop latencies are a consumer's `start_ns` minus its producer's `out_ns`.
+    pub out_ns: i64,
 }
 
 /// Lock-step pacing of a testbed run (`cmt run --lockstep`): the recorder publishes how many telemetry

@@ -8,6 +8,7 @@ pub mod avoid;
 pub mod detect;
 pub mod geom;
 pub mod table;
+pub mod workload;
 
 pub use detect::{DetectConfig, DetectInput, DetectOutput, Detection};
 
