@@ -257,3 +257,41 @@ fn cli_sim_exit_codes() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("does_not_exist.toml"));
 }
+
+/// Campaign findings that the rate-limit fix of `cmt_math::step_limited` resolved (an escape at the rate
+/// limit used to be reduced to zero acceleration): both now keep every SPEC §8 property, and the
+/// independent checker agrees. The remaining findings in that folder are open (docs/CAMPAIGN.md).
+#[test]
+fn fixed_campaign_findings_hold() {
+    for case in ["case-007353", "case-001747"] {
+        let path = root()
+            .join("tests/data/campaign_findings")
+            .join(format!("{case}.toml"));
+        let sc = Scenario::load(&path).unwrap();
+        let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("finding-{case}"));
+        let _ = std::fs::remove_dir_all(&dir);
+        let out = simulate(&sc, &dir).unwrap();
+        let s: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        assert!(out.properties_ok, "{case}: {s:#}");
+        for (name, c) in s["constraints"].as_object().unwrap() {
+            assert_eq!(c["violated"], false, "{case}: {name} violated");
+        }
+        let tool = root().join("../shared/tools/check_run.py");
+        if tool.exists() {
+            if let Ok(o) = Command::new("python3")
+                .arg(&tool)
+                .arg(&path)
+                .arg(&dir)
+                .output()
+            {
+                assert!(
+                    o.status.success(),
+                    "{case}: check_run.py: {}",
+                    String::from_utf8_lossy(&o.stdout)
+                );
+            }
+        }
+    }
+}

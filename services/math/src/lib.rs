@@ -235,8 +235,10 @@ impl Ellipsoid {
 }
 
 /// One 125 ms step of CMT's kinematic extrapolation (SPEC §5.7): the acceleration is limited to the
-/// acceleration ellipsoid and shortened, if need be, so that the rate at the end of the step stays inside
-/// the rate ellipsoid (the rate is linear in time
+/// acceleration ellipsoid and, if the rate at the end of the step would leave the rate ellipsoid, replaced
+/// by the one whose end rate is that rate pulled radially back onto the surface (so the turning part of an
+/// acceleration survives at the rate limit), limited again to the acceleration ellipsoid; the end rate
+/// stays inside the rate ellipsoid (the rate is linear in time
 /// over the step and the ellipsoid convex, so the rate is inside all along). A rate already outside (after a
 /// ground command shrank the ellipsoid) is brought back radially, as fast as `accel` allows.
 /// Returns the new attitude and rate, the acceleration actually applied, and whether it was shortened.
@@ -256,9 +258,12 @@ pub fn step_limited(
     let (a_eff, clipped) = if rate.contains(&end) {
         (*a, false)
     } else if rate.contains(w) {
-        let s = rate.max_scale(&(a * dt), w, 0.0, 1.0).unwrap_or(0.0);
-        // the root can sit a rounding error outside; shave it so the end rate is inside
-        let mut a_s = a * s;
+        // the end rate pulled radially back onto the rate surface (keeping its direction): the part of
+        // the acceleration that turns the rate survives when the rate already is on the surface, where
+        // scaling the whole acceleration down would leave nothing (an escape at the rate limit)
+        let mut a_s = accel.limit(&((rate.limit(&end) - w) / dt));
+        // the end rate is a convex combination of `w` and a surface point; a rounding error can leave it
+        // just outside: shave
         let mut k = 0;
         while !rate.contains(&(w + a_s * dt)) && k < 60 {
             a_s *= 1.0 - 1e-12 * (1u64 << k.min(40)) as f64;
@@ -384,7 +389,48 @@ mod tests {
             let w = re.limit(&v3(&w));
             let (_, w2, a_eff, _) = step_limited(&Rot::identity(), &w, &v3(&a), 0.125, &re, &ae);
             prop_assert!(re.norm(&w2) <= 1.0);
-            prop_assert!(a_eff.norm() <= v3(&a).norm() + 1e-15);
+            prop_assert!(ae.norm(&a_eff) <= 1.0);
         }
+
+        /// At the rate limit, an acceleration that would push the rate out still turns it: the applied
+        /// acceleration keeps a positive share of the commanded one's component along the surface (an
+        /// escape at the rate limit must not be reduced to nothing).
+        #[test]
+        fn limited_step_at_the_rate_limit_keeps_turning(
+            w in prop::array::uniform3(-1.0f64..1.0),
+            a in prop::array::uniform3(-1.0f64..1.0)) {
+            let re = Ellipsoid::new([0.013, 0.013, 0.017]);
+            let ae = Ellipsoid::new([3.5e-4, 3.5e-4, 7e-4]);
+            let w = v3(&w);
+            prop_assume!(w.norm() > 0.1);
+            // on the surface (shaved inside)
+            let w = w * (re.max_along(&w.normalize()) / w.norm());
+            let a = ae.limit(&(v3(&a) * 7e-4));
+            // the surface normal at w, and a's tangential part
+            let nrm = w.component_div(&re.s).component_div(&re.s).normalize();
+            let tang = a - nrm * a.dot(&nrm);
+            prop_assume!(a.dot(&nrm) > 0.0 && tang.norm() > 0.2 * a.norm());
+            let (_, w2, a_eff, clipped) = step_limited(&Rot::identity(), &w, &a, 0.125, &re, &ae);
+            prop_assert!(re.contains(&w2));
+            if clipped {
+                prop_assert!(a_eff.dot(&tang) > 0.0, "a_eff {:?} tang {:?}", a_eff, tang);
+            }
+        }
+    }
+
+    #[test]
+    fn escape_at_the_rate_limit_is_not_zeroed() {
+        // the state of campaign case 7353 (tests/data/campaign_findings): rate on the RCS surface,
+        // escape acceleration with an outward component; before the fix the applied acceleration was 0
+        let d = std::f64::consts::PI / 180.0;
+        let re = Ellipsoid::new([0.75 * d, 0.75 * d, 1.0 * d]);
+        let ae = Ellipsoid::new([0.02 * d, 0.02 * d, 0.04 * d]);
+        let w = Vec3::new(0.011248895207, 0.0011270094395, 0.0087979295514);
+        let w = w * (re.max_along(&w.normalize()) / w.norm());
+        let a = Vec3::new(0.000227, -0.0001297, -0.0004626);
+        let (_, w2, a_eff, clipped) = step_limited(&Rot::identity(), &w, &a, 0.125, &re, &ae);
+        assert!(clipped && re.contains(&w2));
+        assert!(a_eff.norm() > 0.3 * ae.limit(&a).norm(), "a_eff {a_eff:?}");
+        assert!(a_eff.dot(&a) > 0.0);
     }
 }
