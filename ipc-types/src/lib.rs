@@ -818,7 +818,7 @@ pub struct DetectTelemetry {
 /// Everything detection needs to resume after a restart, published every cycle (history 1) so a
 /// restarted detection process continues where the killed one stopped.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("cmt.DetectCheckpoint.v1")]
+#[type_name("cmt.DetectCheckpoint.v2")]
 #[repr(C)]
 pub struct DetectCheckpoint {
     /// Epoch of the last cycle stepped.
@@ -833,7 +833,7 @@ pub struct DetectCheckpoint {
     pub limits: Limits,
     pub params: CmtParams,
     /// Bit 0 engaged, 1 fallback, 2 `out` valid, 3 `next` valid, 4 `pending` valid, 5 dynamic reported,
-    /// 6 `last_acm` valid, 7 `last_vectors` valid.
+    /// 6 `last_acm` valid, 7 `last_vectors` valid, 8 `ivp_track` valid.
     pub flags: u32,
     pub _pad: u32,
     pub out: AttitudeState,
@@ -847,6 +847,14 @@ pub struct DetectCheckpoint {
     pub fallbacks: u64,
     pub last_acm: AcmCommand,
     pub last_vectors: VectorSet,
+    /// Consecutive cycles IVP's vectors have disagreed with their rates (v2).
+    pub ivp_mismatch: u32,
+    pub _pad2: u32,
+    /// Epoch at which detection's IVP track was last anchored on an accepted set (v2).
+    pub ivp_anchor: u64,
+    /// Detection's IVP track: each inertial vector dead-reckoned by its published rate, at the epoch of
+    /// the last accepted set (v2; valid when `flags` bit 8 is set).
+    pub ivp_track: VectorSet,
 }
 
 /// A fault to inject (test equipment, not flight: see the `cmt` crate's `faults` module).

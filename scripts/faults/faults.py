@@ -20,7 +20,9 @@ SCEN = 'tests/data/fault_cone.toml'   # x starts 2 deg outside a hard 30 deg con
 # name: (how, fault or action, t_s, expectations)
 #   how: 'timeline' ([[fault]] appended to the scenario), 'fault' (cmt fault from outside), 'ground'
 #        (cmt ground from outside, expecting a reply), 'signal' (raw signals from outside)
-#   expect: event = regex that must appear in an events.jsonl message at or after t_s, within 'within' s
+#   expect: event = regex that must appear in an events.jsonl message at or after t_s, within 'within' s;
+#           subst = optional [(old, new), ...] text substitutions turning SCEN into this case's variant
+#           (each `old` must occur exactly once)
 CASES = {
     'kill_avoid_live': ('fault', 'kill avoid', 40, dict(event=r'process avoid .* died', within=2.0,
                         response='supervisor restarts avoid; detection falls back for the missed result')),
@@ -66,6 +68,10 @@ CASES = {
                         response='the controller treats it as missing and extrapolates the last command')),
     'ivp_jump':       ('timeline', 'ivp-jump C1 3', 40, dict(event=r'stale or jumped', within=1.0, truth=False,
                         response='rejected, extrapolated; accepted as real after 2 s of agreement (re-sync); from then on CMT protects the published geometry, so properties against the true one are not expected')),
+    'ivp_stale_moving': ('timeline', 'ivp-stale 5', 40, dict(event=r'stale or jumped', within=3.0,
+                        subst=[('name = "C1"\ndirection = [0.0, 0.0, 1.0]\n',
+                                'name = "C1"\ndirection = [0.0, 0.0, 1.0]\nangular_velocity_deg_s = [0.005, 0.0, 0.0]\n')],
+                        response='C1 turning at 0.005 deg/s (too slow for the one-cycle check) goes stale: caught by the track check once it lags 1e-4 rad (at most 2.5 s), the last good set extrapolated; re-sync after 2 s as for a jump')),
     'ground_bad':     ('ground', [('add K11 celestial=NOPE body=X half_angle_deg=5', False, r'unknown inertial vector'),
                                   ('add CONE celestial=C1 body=X half_angle_deg=5', False, r'already exists'),
                                   ('remove CONE', False, r'shaping the avoidance'),
@@ -93,6 +99,10 @@ def run_case(name, speed, binary, keep=None):
     os.makedirs(work, exist_ok=True)
     scen = os.path.join(work, 'scenario.toml')
     text = open(os.path.join(ROOT, SCEN)).read()
+    for old, new in exp.get('subst', []):
+        if text.count(old) != 1:
+            raise SystemExit(f'{name}: {old!r} does not occur exactly once in {SCEN}')
+        text = text.replace(old, new)
     if how == 'timeline':
         text += f'\n[[fault]]\nt_s = {t_s}\nfault = "{what}"\n'
     open(scen, 'w').write(text)

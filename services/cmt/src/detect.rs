@@ -32,10 +32,18 @@ const DYN_TOL: f64 = 1e-12;
 /// Most events one cycle can report; more are counted in `events_dropped`.
 pub const MAX_EVENTS_PER_CYCLE: usize = 24;
 /// Largest disagreement, rad, between a received inertial vector and the last accepted set rotated by its
-/// rate (table vectors change rate at knots: 0.02 °/s of rate change over a cycle is 4e-5 rad).
+/// rate (table vectors change rate at knots: 0.02 °/s of rate change over a cycle is 4e-5 rad); also the
+/// base tolerance of the comparison with the IVP track.
 pub const IVP_TOLERANCE: f64 = 1e-4;
 /// Cycles a disagreement must persist before IVP's new vectors are accepted (2 s).
 pub const IVP_RESYNC_CYCLES: u32 = 16;
+/// The IVP track is re-anchored on the accepted set at the first accepted cycle at least this many
+/// cycles after its last anchoring (16 s). A stale vector is caught if it moves by more than the
+/// tolerance within this window: |ν| above about 7e-6 rad/s (0.0004 °/s).
+pub const IVP_TRACK_CYCLES: u64 = 8 * IVP_RESYNC_CYCLES as u64;
+/// Allowance, rad per second since the track's anchoring, for what the constant-rate model does not
+/// describe (rounding of IVP's and detection's propagations: far below this).
+pub const IVP_TRACK_DRIFT: f64 = 1e-6;
 /// Most ground commands executed per cycle.
 pub const MAX_GROUND_PER_CYCLE: usize = 8;
 
@@ -103,6 +111,12 @@ pub struct Detection {
     last_epoch: Option<u64>,
     /// Consecutive cycles IVP's vectors disagreed with their own rates.
     ivp_mismatch: u32,
+    /// The IVP track ([`Detection::vectors_consistent`]): the last accepted set with each inertial
+    /// direction replaced by its dead-reckoned one (unchanged rate since the vector's anchoring); its
+    /// epoch is that of the last accepted set.
+    ivp_track: Option<VectorSet>,
+    /// Epoch at which the whole track was last anchored on an accepted set.
+    ivp_anchor: u64,
     seq: u64,
     initial: AttitudeState,
     /// Avoidance results applied, fallbacks taken.
@@ -139,6 +153,8 @@ impl Detection {
             last_vectors: None,
             last_epoch: None,
             ivp_mismatch: 0,
+            ivp_track: None,
+            ivp_anchor: 0,
             seq: 0,
             initial,
             results_applied: 0,
@@ -229,40 +245,97 @@ impl Detection {
         }
     }
 
-    /// IVP plausibility ([design]): every inertial vector must be where the last accepted set, rotated
-    /// by its own rate, says it is (within [`IVP_TOLERANCE`]). A stale set (frozen directions of moving
-    /// vectors) or a jump fails; detection then keeps extrapolating the last good set. A disagreement
-    /// that persists for [`IVP_RESYNC_CYCLES`] is taken as real (a new table) and accepted.
+    /// IVP plausibility ([design]). Two checks on every received set; a vector failing either is a
+    /// disagreement:
+    ///
+    /// 1. **one cycle**: every inertial vector must be where the last accepted set, rotated by its own
+    ///    rate, says it is, within [`IVP_TOLERANCE`]. Catches a jump, and a stale set of a vector moving
+    ///    faster than the tolerance per cycle (about 0.046 °/s).
+    /// 2. **track**: every inertial vector must be where its published rate has carried it since its
+    ///    direction was last taken from IVP. The track is the last accepted set with each direction
+    ///    dead-reckoned: on every accepted cycle a vector whose rate is bit-for-bit the one it was
+    ///    propagated with keeps its dead-reckoned direction, one whose rate changed (a table knot) is
+    ///    re-anchored on the received direction; the whole track is re-anchored on the accepted set every
+    ///    [`IVP_TRACK_CYCLES`] (at the first accepted cycle that old) and on a re-sync. That period is
+    ///    much longer than the re-sync's: a re-anchoring on a stale set restarts its error from zero, so
+    ///    the window bounds the slowest vector whose staleness can be seen. The tolerance is
+    ///    [`IVP_TOLERANCE`] + [`IVP_TRACK_DRIFT`] × (time since the anchoring) + |Δν| × (time since the
+    ///    last accepted set), Δν being the change of the published rate: a rate change inside that interval
+    ///    moves the vector off the track by at most |Δν| times its length. A stale set repeats its
+    ///    direction *and* its rate, so its error against the track grows as |ν⊥| t while the tolerance
+    ///    grows only by the drift allowance: a vector slower than the one-cycle check can see is caught once it has moved more
+    ///    than about [`IVP_TOLERANCE`], after n cycles with n |ν⊥| Δt > the tolerance, or, if the
+    ///    periodic re-anchoring falls on a stale set first, at most n − 1 cycles later than that
+    ///    (0.005 °/s: after 10 or 11 cycles, at most 20 = 2.5 s; `tests/detection_unit.rs` derives the
+    ///    bound and checks it for every phase of the re-anchoring).
+    ///    Legitimate vectors are never flagged: a fixed or constant-rate one follows its track exactly (up
+    ///    to rounding), a tabulated one is re-anchored at each knot, off the track by at most |Δν| Δt
+    ///    there, which the tolerance of that cycle covers. An IVP whose rates jittered from cycle to
+    ///    cycle would be re-anchored every cycle (no false alarm), and its stale sets, frozen copies
+    ///    rate included, would still be caught. (Several knots inside one IVP outage, with rate changes
+    ///    that cancel, are covered no better than by check 1.)
+    ///
+    /// On a disagreement detection keeps extrapolating the last good set; a disagreement that persists
+    /// for [`IVP_RESYNC_CYCLES`] is taken as real (a new table) and accepted, and the track re-anchored.
     fn vectors_consistent(&mut self, v: &VectorSet, k: u64, o: &mut DetectOutput) -> bool {
         let Some(last) = self.last_vectors.as_ref() else {
+            self.update_track(v, k, true);
             return true;
         };
         let expect = extrapolate_vectors(Some(last), k);
-        let mut worst: Option<(f64, Name)> = None;
+        let track = self.ivp_track.as_ref().map(|t| {
+            let since_accepted = k.saturating_sub(t.header.epoch) as f64 * DETECT_PERIOD_S;
+            (extrapolate_vectors(Some(t), k), since_accepted)
+        });
+        let since_anchor = k.saturating_sub(self.ivp_anchor) as f64 * DETECT_PERIOD_S;
+        let drift = IVP_TRACK_DRIFT * since_anchor;
+        let mut jumped: Option<(f64, Name)> = None;
+        let mut off_track: Option<(f64, Name)> = None;
         for iv in v.inertial() {
+            let d = v3(&iv.dir);
             if let Some(e) = expect.find_inertial(iv.name.as_str()) {
-                let a = cmt_math::angle_between(&v3(&iv.dir), &v3(&e.dir));
-                if a > IVP_TOLERANCE && worst.is_none_or(|w| a > w.0) {
-                    worst = Some((a, iv.name));
+                let a = cmt_math::angle_between(&d, &v3(&e.dir));
+                if a > IVP_TOLERANCE && jumped.is_none_or(|w| a > w.0) {
+                    jumped = Some((a, iv.name));
+                }
+            }
+            if let Some((t, since_accepted)) = &track {
+                if let Some(e) = t.find_inertial(iv.name.as_str()) {
+                    let a = cmt_math::angle_between(&d, &v3(&e.dir));
+                    let dnu = (v3(&iv.nu) - v3(&e.nu)).norm();
+                    let tol = IVP_TOLERANCE + drift + dnu * since_accepted;
+                    if a > tol && off_track.is_none_or(|w| a > w.0) {
+                        off_track = Some((a, iv.name));
+                    }
                 }
             }
         }
-        let Some((a, name)) = worst else {
-            self.ivp_mismatch = 0;
-            return true;
+        let (a, name, text) = match (jumped, off_track) {
+            (Some((a, name)), _) => (
+                a,
+                name,
+                format!(
+                    "IVP vector {name} is {a:.6} rad from where its rate puts it (stale or jumped): extrapolating the last good set"
+                ),
+            ),
+            (None, Some((a, name))) => (
+                a,
+                name,
+                format!(
+                    "IVP vector {name} is {a:.6} rad from where its rate has carried it since it was last anchored (stale or jumped): extrapolating the last good set"
+                ),
+            ),
+            (None, None) => {
+                self.ivp_mismatch = 0;
+                self.update_track(v, k, false);
+                return true;
+            }
         };
         self.ivp_mismatch += 1;
         if self.ivp_mismatch == 1 {
             o.event(
-                Event::new(
-                    k,
-                    Severity::WarningHi,
-                    EventKind::MessageRejected,
-                    &format!(
-                        "IVP vector {name} is {a:.6} rad from where its rate puts it (stale or jumped): extrapolating the last good set"
-                    ),
-                )
-                .with_names([]),
+                Event::new(k, Severity::WarningHi, EventKind::MessageRejected, &text)
+                    .with_names([]),
             );
         }
         if self.ivp_mismatch >= IVP_RESYNC_CYCLES {
@@ -273,9 +346,32 @@ impl Detection {
                 EventKind::Info,
                 &format!("IVP vector {name} re-synchronised after {IVP_RESYNC_CYCLES} disagreeing cycles ({a:.6} rad)"),
             ));
+            self.update_track(v, k, true);
             return true;
         }
         false
+    }
+
+    /// The track after accepting `v` at epoch `k` ([`Detection::vectors_consistent`]): `v` with the
+    /// dead-reckoned direction of every vector whose rate is unchanged, or `v` itself (a new anchoring)
+    /// when `anchor` is set, there is no track yet, or the anchoring is [`IVP_TRACK_CYCLES`] old.
+    fn update_track(&mut self, v: &VectorSet, k: u64, anchor: bool) {
+        let mut new = *v;
+        match self.ivp_track.as_ref() {
+            Some(t) if !anchor && k.saturating_sub(self.ivp_anchor) < IVP_TRACK_CYCLES => {
+                let t = extrapolate_vectors(Some(t), k);
+                let n = (new.n_inertial as usize).min(new.inertial.len());
+                for iv in new.inertial.iter_mut().take(n) {
+                    if let Some(e) = t.find_inertial(iv.name.as_str()) {
+                        if e.nu == iv.nu {
+                            iv.dir = e.dir;
+                        }
+                    }
+                }
+            }
+            _ => self.ivp_anchor = k,
+        }
+        self.ivp_track = Some(new);
     }
 
     /// One detection cycle.
@@ -948,6 +1044,10 @@ impl Detection {
             fallbacks: self.fallbacks,
             last_acm: self.last_acm.unwrap_or_default(),
             last_vectors: self.last_vectors.unwrap_or_default(),
+            ivp_mismatch: self.ivp_mismatch,
+            _pad2: 0,
+            ivp_anchor: self.ivp_anchor,
+            ivp_track: self.ivp_track.unwrap_or_default(),
         };
         for (i, s) in self.table.slots().iter().enumerate() {
             cp.constraints[i] = s.c.to_entry();
@@ -968,6 +1068,7 @@ impl Detection {
             self.dyn_reported,
             self.last_acm.is_some(),
             self.last_vectors.is_some(),
+            self.ivp_track.is_some(),
         ];
         for (b, on) in bits.iter().enumerate() {
             cp.flags |= (*on as u32) << b;
@@ -1031,6 +1132,26 @@ impl Detection {
         d.dyn_reported = bit(5);
         d.last_acm = bit(6).then_some(cp.last_acm);
         d.last_vectors = bit(7).then_some(cp.last_vectors);
+        if cp.ivp_mismatch >= IVP_RESYNC_CYCLES {
+            return Err(format!(
+                "checkpoint has {} disagreeing IVP cycles",
+                cp.ivp_mismatch
+            ));
+        }
+        d.ivp_mismatch = cp.ivp_mismatch;
+        if bit(8) {
+            let t = &cp.ivp_track;
+            t.validate(t.header.epoch)
+                .map_err(|e| format!("checkpoint IVP track: {e}"))?;
+            if t.header.epoch > cp.header.epoch || cp.ivp_anchor > t.header.epoch {
+                return Err(format!(
+                    "checkpoint IVP track at epoch {} anchored at {} (checkpoint epoch {})",
+                    t.header.epoch, cp.ivp_anchor, cp.header.epoch
+                ));
+            }
+            d.ivp_track = Some(*t);
+        }
+        d.ivp_anchor = cp.ivp_anchor;
         d.away_s = cp.away_s;
         d.seq = cp.seq;
         d.results_applied = cp.results_applied;
