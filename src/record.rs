@@ -305,7 +305,9 @@ impl Recorder {
             self.max_rate_ratio = self.max_rate_ratio.max(tel.rate_ratio);
         }
         self.max_accel_ratio = self.max_accel_ratio.max(tel.accel_ratio);
-        if mode == Mode::Pass && (s.q != a.q || s.w != a.w || s.a != a.a) {
+        // property 4 judges CMT's commands; a gap row is the recorder's own extrapolation of a cycle
+        // detection did not report (its CMT and ACM columns extrapolate differently by rounding)
+        if !gap && mode == Mode::Pass && (s.q != a.q || s.w != a.w || s.a != a.a) {
             self.passthrough_mismatch += 1;
         }
         // avoidance intervals and the rejoin bound (property 5)
@@ -486,4 +488,81 @@ pub fn ratios(limits: &Limits, ctrl: Controller, w: &[f64; 3], a: &[f64; 3]) -> 
         Ellipsoid::new(s.rate).norm(&v3(w)),
         Ellipsoid::new(s.accel).norm(&v3(a)),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::{AttitudeState, Ellipsoids, Header};
+
+    fn info() -> RunInfo {
+        let d = std::f64::consts::PI / 180.0;
+        let e = |r: f64, a: f64| Ellipsoids {
+            rate: [r * d; 3],
+            accel: [a * d; 3],
+        };
+        RunInfo {
+            scenario: "t".into(),
+            duration_s: 10.0,
+            columns: Vec::new(),
+            plant: false,
+            limits: Limits {
+                rwa: e(0.2, 0.0015),
+                rcs: e(0.75, 0.02),
+                active: Controller::Rcs.code(),
+                _pad: 0,
+            },
+            rejoin_bound_s: 100.0,
+        }
+    }
+
+    /// A PASS row at epoch `k` whose command is ACM's, rotating with an acceleration (so extrapolations
+    /// of CMT's and ACM's columns round differently).
+    fn pass_row(k: u64) -> DetectTelemetry {
+        let mut t = cmt_core::detect::empty_telemetry();
+        t.header = Header::new(k, k);
+        let st = AttitudeState {
+            q: [
+                0.01,
+                -0.2,
+                0.03,
+                (1.0f64 - 0.01 * 0.01 - 0.04 - 0.0009).sqrt(),
+            ],
+            w: [1.1e-4, 2.3e-4, -0.7e-4],
+            a: [3.1e-6, -1.7e-6, 2.9e-6],
+        };
+        t.cmd.state = st;
+        t.cmd.mode = Mode::Pass.code();
+        t.acm = st;
+        t
+    }
+
+    fn mismatches(dir: &Path) -> u64 {
+        let s: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        s["passthrough_mismatches"].as_u64().unwrap()
+    }
+
+    #[test]
+    fn gap_rows_do_not_count_as_passthrough_mismatches_but_real_ones_do() {
+        let base = std::env::temp_dir().join(format!("cmt-rec-{}", std::process::id()));
+        let dir = base.join("gap");
+        let mut r = Recorder::create(&dir, info()).unwrap();
+        r.row(&pass_row(0), None, &[], false).unwrap();
+        for k in 1..40 {
+            r.gap_row(k, None).unwrap();
+        }
+        r.finish(&dir).unwrap();
+        assert_eq!(mismatches(&dir), 0);
+        // a PASS row whose command is not ACM's is counted
+        let dir = base.join("real");
+        let mut r = Recorder::create(&dir, info()).unwrap();
+        let mut t = pass_row(0);
+        t.cmd.state.w[0] += 1e-9;
+        r.row(&t, None, &[], false).unwrap();
+        r.finish(&dir).unwrap();
+        assert_eq!(mismatches(&dir), 1);
+        let _ = std::fs::remove_dir_all(&base);
+    }
 }
