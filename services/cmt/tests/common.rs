@@ -7,80 +7,10 @@ use cmt_core::{DetectConfig, Monitor};
 use cmt_math::{arr, exp_rot, quat, rot, v3, Rot, Vec3};
 use ipc_types::*;
 
-pub fn name(s: &str) -> Name {
-    Name::new(s).unwrap()
-}
+// the seeded benchmark workload defines the same closed-form IVP and table helpers
+#[allow(unused_imports)]
+pub use cmt_core::workload::{entry, limits_rcs, name, World};
 
-pub fn limits_rcs() -> Limits {
-    let d = std::f64::consts::PI / 180.0;
-    Limits {
-        rwa: Ellipsoids {
-            rate: [0.20 * d, 0.20 * d, 0.25 * d],
-            accel: [0.0015 * d, 0.0015 * d, 0.0035 * d],
-        },
-        rcs: Ellipsoids {
-            rate: [0.75 * d, 0.75 * d, 1.0 * d],
-            accel: [0.02 * d, 0.02 * d, 0.04 * d],
-        },
-        active: Controller::Rcs.code(),
-        _pad: 0,
-    }
-}
-
-pub struct World {
-    pub inertial: Vec<(String, Vec3, Vec3)>,
-    pub body: Vec<(String, Vec3)>,
-}
-
-impl World {
-    pub fn vectors(&self, k: u64) -> VectorSet {
-        let t = k as f64 * DETECT_PERIOD_S;
-        let mut v = VectorSet {
-            header: Header::new(k, k),
-            ..Default::default()
-        };
-        for (i, (n, c, nu)) in self.inertial.iter().enumerate() {
-            v.inertial[i] = InertialVector {
-                name: name(n),
-                dir: arr(&cmt_math::rotate_by_rate(c, nu, t).normalize()),
-                nu: arr(nu),
-            };
-        }
-        v.n_inertial = self.inertial.len() as u32;
-        for (i, (n, b)) in self.body.iter().enumerate() {
-            v.body[i] = BodyVector {
-                name: name(n),
-                dir: arr(&b.normalize()),
-            };
-        }
-        v.n_body = self.body.len() as u32;
-        v
-    }
-
-    pub fn names(&self) -> (Vec<String>, Vec<String>) {
-        (
-            self.inertial.iter().map(|x| x.0.clone()).collect(),
-            self.body.iter().map(|x| x.0.clone()).collect(),
-        )
-    }
-}
-
-pub fn entry(n: &str, c: &str, b: &str, half_deg: f64, t: f64, r: f64) -> ConstraintEntry {
-    ConstraintEntry {
-        name: name(n),
-        celestial: name(c),
-        body: name(b),
-        half_angle: half_deg.to_radians(),
-        max_time: t,
-        decay_rate: r,
-        ctype: ConstraintType::Avoid.code(),
-        drop_keep: DropKeep::Keep.code(),
-        sun: 0,
-        _pad: 0,
-    }
-}
-
-/// ACM rotating at a constant body rate from r0 (rate steps at t = 0).
 pub struct ConstRate {
     pub r0: Rot,
     pub w: Vec3,
