@@ -108,6 +108,18 @@ fn start_lockstep(scenario: &str, out: &Path) -> Child {
         .unwrap()
 }
 
+/// The scenario's stem and fresh sim/run directories for it, named `<tag>-sim-<stem>`, `<tag>-run-<stem>`.
+fn sim_and_run_dirs(sc: &str, tag: &str) -> (String, PathBuf, PathBuf) {
+    let name = Path::new(sc)
+        .file_stem()
+        .unwrap()
+        .to_string_lossy()
+        .to_string();
+    let s_dir = tmp(&format!("{tag}-sim-{name}"));
+    let r_dir = tmp(&format!("{tag}-run-{name}"));
+    (name, s_dir, r_dir)
+}
+
 fn sorted_events(dir: &Path, keep: impl Fn(&Value) -> bool) -> Vec<String> {
     let text = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
     let mut v: Vec<String> = text
@@ -131,15 +143,7 @@ fn lockstep_run_equals_sim_byte_for_byte() {
         "tests/data/short_dynamic.toml",
         "tests/data/lockstep_faults.toml",
     ] {
-        let name = Path::new(sc)
-            .file_stem()
-            .unwrap()
-            .to_string_lossy()
-            .to_string();
-        let (s_dir, r_dir) = (
-            tmp(&format!("ls-sim-{name}")),
-            tmp(&format!("ls-run-{name}")),
-        );
+        let (name, s_dir, r_dir) = sim_and_run_dirs(sc, "ls");
         sim(sc, &s_dir);
         let st = start_lockstep(sc, &r_dir).wait().unwrap();
         assert_eq!(st.code(), Some(0), "{sc}: cmt run --lockstep failed");
@@ -177,15 +181,7 @@ fn run_at_speed_20_equals_sim_or_accounts_for_its_misses() {
         "tests/data/short_cone.toml",
         "tests/data/short_dynamic.toml",
     ] {
-        let name = Path::new(sc)
-            .file_stem()
-            .unwrap()
-            .to_string_lossy()
-            .to_string();
-        let (s_dir, r_dir) = (
-            tmp(&format!("eq-sim-{name}")),
-            tmp(&format!("eq-run-{name}")),
-        );
+        let (_, s_dir, r_dir) = sim_and_run_dirs(sc, "eq");
         sim(sc, &s_dir);
         let st = start_run(sc, &r_dir, "20").wait().unwrap();
         assert_eq!(st.code(), Some(0), "{sc}: cmt run failed");
