@@ -232,6 +232,13 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Publisher<T> {
         Ok(())
     }
 
+    /// Connect subscribers that joined since the last send and hand them the history, without waking
+    /// them (cheap when nothing changed: for publishers that send rarely, called every cycle).
+    pub fn connect(&self) {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        let _ = self.p.update_connections();
+    }
+
     /// Connect subscribers that joined since the last send, hand them the history, and wake them.
     pub fn update_connections(&self) {
         use iceoryx2::port::update_connections::UpdateConnections;

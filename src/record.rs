@@ -11,10 +11,123 @@ use ipc_types::{
     ConstraintType, Controller, DetectTelemetry, Event, EventKind, Limits, Mode, PlantState,
     Severity, DETECT_PERIOD_S,
 };
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Map, Value};
+use std::collections::HashMap;
 use std::fmt::Write as _;
-use std::io::{BufWriter, Write};
+use std::io::{BufRead, BufWriter, Seek, Write};
 use std::path::Path;
+
+/// File a restartable recorder keeps its running totals in (see [`Recorder::checkpoint`]).
+pub const STATE_FILE: &str = "recorder.state.json";
+/// Lines at the end of a reopened [`LineLog`] that a re-delivery (topic history) may repeat.
+const REPLAY_WINDOW: usize = 4096;
+
+/// A file of lines that survives its writer being killed: every line goes out in one `write` (nothing
+/// buffered in the process), a reopened log drops an unfinished last line, and a line re-delivered
+/// after a restart (a topic's history repeats what the killed writer had already written) is written
+/// once: the last [`REPLAY_WINDOW`] lines of the file are remembered and a line equal to one of them
+/// consumes it instead of being written again.
+pub struct LineLog {
+    f: std::fs::File,
+    seen: HashMap<String, u32>,
+    buf: String,
+}
+
+impl LineLog {
+    /// A new, empty file (truncating one that exists).
+    pub fn create(path: &Path) -> std::io::Result<LineLog> {
+        Ok(LineLog {
+            f: std::fs::File::create(path)?,
+            seen: HashMap::new(),
+            buf: String::new(),
+        })
+    }
+
+    /// Reopen a log a killed writer left: its complete lines are returned (and remembered for
+    /// de-duplication); an unfinished last line is cut off.
+    pub fn reopen(path: &Path) -> std::io::Result<(LineLog, Vec<String>)> {
+        let mut f = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)?;
+        let mut lines = Vec::new();
+        let mut complete = 0u64;
+        {
+            let mut r = std::io::BufReader::new(&mut f);
+            let mut l = String::new();
+            loop {
+                l.clear();
+                let n = r.read_line(&mut l)?;
+                if n == 0 || !l.ends_with('\n') {
+                    break;
+                }
+                complete += n as u64;
+                lines.push(l.trim_end_matches('\n').to_string());
+            }
+        }
+        f.set_len(complete)?;
+        f.seek(std::io::SeekFrom::End(0))?;
+        let mut seen = HashMap::new();
+        for l in &lines[lines.len().saturating_sub(REPLAY_WINDOW)..] {
+            *seen.entry(l.clone()).or_insert(0) += 1;
+        }
+        Ok((
+            LineLog {
+                f,
+                seen,
+                buf: String::new(),
+            },
+            lines,
+        ))
+    }
+
+    /// Append one line (without its newline). False when it was a re-delivery of a line already there.
+    pub fn write(&mut self, line: &str) -> std::io::Result<bool> {
+        if let Some(n) = self.seen.get_mut(line) {
+            *n -= 1;
+            if *n == 0 {
+                self.seen.remove(line);
+            }
+            return Ok(false);
+        }
+        self.buf.clear();
+        self.buf.push_str(line);
+        self.buf.push('\n');
+        self.f.write_all(self.buf.as_bytes())?;
+        Ok(true)
+    }
+}
+
+/// The recorder's running totals at a row boundary, with the length of `telemetry.csv` then
+/// ([`STATE_FILE`]; floats as their IEEE-754 bits, so a resumed run sums exactly as an uninterrupted one).
+#[derive(Serialize, Deserialize)]
+struct Saved {
+    version: u32,
+    columns: Vec<String>,
+    telemetry_bytes: u64,
+    rows: u64,
+    gaps: u64,
+    detect_cycles: u64,
+    avoid_cycles: u64,
+    passthrough_mismatch: u64,
+    transient_rows: u64,
+    events_dropped: u64,
+    rejoin_overdue: bool,
+    last_mode: u32,
+    min_sep: Vec<u64>,
+    max_tacc: Vec<u64>,
+    entered: Vec<bool>,
+    max_rate_ratio: u64,
+    max_accel_ratio: u64,
+    max_rate_ratio_transient: u64,
+    last_t: u64,
+    intervals: Vec<[u64; 2]>,
+    open_since: Option<u64>,
+    legal_engaged_since: Option<u64>,
+    /// Epoch of the last detection telemetry (what a gap row extrapolates from), if any.
+    last_tel_epoch: Option<u64>,
+}
 
 /// What the recorder needs to know about a constraint column.
 #[derive(Debug, Clone)]
@@ -51,7 +164,7 @@ struct ConsStats {
 pub struct Recorder {
     info: RunInfo,
     tel: BufWriter<std::fs::File>,
-    ev: BufWriter<std::fs::File>,
+    ev: LineLog,
     stats: Vec<ConsStats>,
     rows: u64,
     gaps: u64,
@@ -74,6 +187,8 @@ pub struct Recorder {
     last_tel: Option<DetectTelemetry>,
     transient_rows: u64,
     max_rate_ratio_transient: f64,
+    /// Resumed: the epoch of the telemetry last row extrapolates from (see [`Recorder::wants_last`]).
+    wants_last: Option<u64>,
 }
 
 /// Keep sub-sampling between rows for hard cones closer than this to their edge, rad.
@@ -84,7 +199,6 @@ impl Recorder {
     pub fn create(dir: &Path, info: RunInfo) -> std::io::Result<Recorder> {
         std::fs::create_dir_all(dir)?;
         let mut tel = BufWriter::new(std::fs::File::create(dir.join("telemetry.csv"))?);
-        let ev = BufWriter::new(std::fs::File::create(dir.join("events.jsonl"))?);
         let mut h = String::from("t,mode");
         for p in ["cmt", "acm"] {
             for (k, n) in [("q", 4), ("w", 3), ("a", 3)] {
@@ -103,6 +217,11 @@ impl Recorder {
         }
         h.push_str(",flags,controller,rate_ratio,accel_ratio,imminent,dynamic_violation,gap");
         writeln!(tel, "{h}")?;
+        let ev = LineLog::create(&dir.join("events.jsonl"))?;
+        Ok(Recorder::new(info, tel, ev))
+    }
+
+    fn new(info: RunInfo, tel: BufWriter<std::fs::File>, ev: LineLog) -> Recorder {
         let stats = info
             .columns
             .iter()
@@ -111,7 +230,7 @@ impl Recorder {
                 ..Default::default()
             })
             .collect();
-        Ok(Recorder {
+        Recorder {
             info,
             tel,
             ev,
@@ -137,7 +256,146 @@ impl Recorder {
             last_tel: None,
             transient_rows: 0,
             max_rate_ratio_transient: 0.0,
-        })
+            wants_last: None,
+        }
+    }
+
+    /// Rows written so far (the next row is for this epoch).
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    /// Save the running totals and the length of `telemetry.csv` ([`STATE_FILE`], replaced atomically),
+    /// so that a recorder killed after this point can be [`resume`](Recorder::resume)d here. Events are
+    /// not part of it: `events.jsonl` is written line by line and re-read on resume.
+    pub fn checkpoint(&mut self, dir: &Path) -> std::io::Result<()> {
+        self.tel.flush()?;
+        let telemetry_bytes = self.tel.get_mut().stream_position()?;
+        let b = f64::to_bits;
+        let st = Saved {
+            version: 1,
+            columns: self.info.columns.iter().map(|c| c.name.clone()).collect(),
+            telemetry_bytes,
+            rows: self.rows,
+            gaps: self.gaps,
+            detect_cycles: self.detect_cycles,
+            avoid_cycles: self.avoid_cycles,
+            passthrough_mismatch: self.passthrough_mismatch,
+            transient_rows: self.transient_rows,
+            events_dropped: self.events_dropped,
+            rejoin_overdue: self.rejoin_overdue,
+            last_mode: self.last_mode.code(),
+            min_sep: self.stats.iter().map(|c| b(c.min_sep)).collect(),
+            max_tacc: self.stats.iter().map(|c| b(c.max_tacc)).collect(),
+            entered: self.stats.iter().map(|c| c.entered).collect(),
+            max_rate_ratio: b(self.max_rate_ratio),
+            max_accel_ratio: b(self.max_accel_ratio),
+            max_rate_ratio_transient: b(self.max_rate_ratio_transient),
+            last_t: b(self.last_t),
+            intervals: self.intervals.iter().map(|[x, y]| [b(*x), b(*y)]).collect(),
+            open_since: self.open_since.map(b),
+            legal_engaged_since: self.legal_engaged_since.map(b),
+            last_tel_epoch: self.last_tel.map(|t| t.header.epoch),
+        };
+        let text = serde_json::to_string(&st).map_err(std::io::Error::other)?;
+        let tmp = dir.join(format!("{STATE_FILE}.tmp"));
+        std::fs::write(&tmp, text + "\n")?;
+        std::fs::rename(&tmp, dir.join(STATE_FILE))
+    }
+
+    /// Continue the run directory a killed recorder left: `telemetry.csv` is cut back to the last
+    /// [`checkpoint`](Recorder::checkpoint) and the totals restored from it; `events.jsonl` is reopened
+    /// (an unfinished last line dropped) and its events counted again. `Ok(None)` when there is no
+    /// checkpoint (the recorder was never started in this directory); an error when there is one that
+    /// does not fit (another scenario's, or damaged) — the files are then left as they are.
+    pub fn resume(dir: &Path, info: RunInfo) -> std::io::Result<Option<Recorder>> {
+        let path = dir.join(STATE_FILE);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(e) => return Err(e),
+        };
+        let bad = |why: String| std::io::Error::other(format!("{}: {why}", path.display()));
+        let st: Saved = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+        let names: Vec<String> = info.columns.iter().map(|c| c.name.clone()).collect();
+        let n = names.len();
+        if st.version != 1
+            || st.columns != names
+            || st.min_sep.len() != n
+            || st.max_tacc.len() != n
+            || st.entered.len() != n
+        {
+            return Err(bad(
+                "saved for another scenario or another version of the recorder".into(),
+            ));
+        }
+        let tel_path = dir.join("telemetry.csv");
+        let mut f = std::fs::OpenOptions::new().write(true).open(&tel_path)?;
+        if f.metadata()?.len() < st.telemetry_bytes {
+            return Err(bad(format!(
+                "telemetry.csv is shorter than the {} bytes saved",
+                st.telemetry_bytes
+            )));
+        }
+        let last_mode = Mode::try_from(st.last_mode)
+            .map_err(|_| bad(format!("unknown mode code {}", st.last_mode)))?;
+        f.set_len(st.telemetry_bytes)?;
+        f.seek(std::io::SeekFrom::End(0))?;
+        let (ev, lines) = LineLog::reopen(&dir.join("events.jsonl"))?;
+        let mut r = Recorder::new(info, BufWriter::new(f), ev);
+        let x = f64::from_bits;
+        r.rows = st.rows;
+        r.gaps = st.gaps;
+        r.detect_cycles = st.detect_cycles;
+        r.avoid_cycles = st.avoid_cycles;
+        r.passthrough_mismatch = st.passthrough_mismatch;
+        r.transient_rows = st.transient_rows;
+        r.events_dropped = st.events_dropped;
+        r.rejoin_overdue = st.rejoin_overdue;
+        r.last_mode = last_mode;
+        for (i, c) in r.stats.iter_mut().enumerate() {
+            c.min_sep = x(st.min_sep[i]);
+            c.max_tacc = x(st.max_tacc[i]);
+            c.entered = st.entered[i];
+        }
+        r.max_rate_ratio = x(st.max_rate_ratio);
+        r.max_accel_ratio = x(st.max_accel_ratio);
+        r.max_rate_ratio_transient = x(st.max_rate_ratio_transient);
+        r.last_t = x(st.last_t);
+        r.intervals = st.intervals.iter().map(|[a, b]| [x(*a), x(*b)]).collect();
+        r.open_since = st.open_since.map(x);
+        r.legal_engaged_since = st.legal_engaged_since.map(x);
+        r.wants_last = st.last_tel_epoch;
+        for l in &lines {
+            // a line that does not parse was not written by a recorder: left in place, not counted
+            if let Ok(v) = serde_json::from_str::<Value>(l) {
+                let names: Vec<&str> = v["constraints"]
+                    .as_array()
+                    .map(|a| a.iter().filter_map(|n| n.as_str()).collect())
+                    .unwrap_or_default();
+                r.absorb(
+                    v["kind"].as_str().unwrap_or(""),
+                    v["t"].as_f64().unwrap_or(0.0),
+                    &names,
+                    v["message"].as_str().unwrap_or(""),
+                );
+            }
+        }
+        Ok(Some(r))
+    }
+
+    /// The epoch of the detection telemetry a resumed recorder still needs: the last one before its
+    /// checkpoint, which a gap row extrapolates from (it comes again with the topic's history; until
+    /// it does, a gap row is written empty).
+    pub fn wants_last(&self) -> Option<u64> {
+        self.wants_last.filter(|_| self.last_tel.is_none())
+    }
+
+    /// Hand a resumed recorder the telemetry [`wants_last`](Recorder::wants_last) asks for.
+    pub fn set_last(&mut self, tel: &DetectTelemetry) {
+        if self.wants_last() == Some(tel.header.epoch) {
+            self.last_tel = Some(*tel);
+        }
     }
 
     /// Add an extra top-level key to summary.json (e.g. timing, real-time setup).
@@ -145,13 +403,24 @@ impl Recorder {
         self.extra.insert(key.to_string(), v);
     }
 
-    pub fn count_deadline_miss(&mut self, avoid: bool) {
-        self.deadline_misses[avoid as usize] += 1;
+    /// What an event written changes in the summary: the count, a demotion's time, a deadline miss
+    /// (a message starting with "avoidance" is avoidance's, any other detection's).
+    fn absorb(&mut self, kind: &str, t: f64, names: &[&str], message: &str) {
+        self.events += 1;
+        if kind == "demotion" {
+            for n in names {
+                if let Some(i) = self.info.columns.iter().position(|c| c.name == *n) {
+                    self.stats[i].demoted_at.get_or_insert(t);
+                }
+            }
+        }
+        if kind == "deadline_miss" {
+            self.deadline_misses[message.starts_with("avoidance") as usize] += 1;
+        }
     }
 
-    /// One event.
+    /// One event (written at once; one that is a re-delivery of a line already written is skipped).
     pub fn event(&mut self, e: &Event) -> std::io::Result<()> {
-        self.events += 1;
         let kind = EventKind::try_from(e.kind)
             .map(|k| k.as_str())
             .unwrap_or("unknown");
@@ -163,21 +432,14 @@ impl Recorder {
         m.insert("severity".into(), json!(sev));
         m.insert("kind".into(), json!(kind));
         m.insert("message".into(), json!(e.text.as_str()));
+        let names: Vec<&str> = e.names().iter().map(|n| n.as_str()).collect();
         if e.n_names > 0 || kind == "demotion" {
-            let names: Vec<&str> = e.names().iter().map(|n| n.as_str()).collect();
             m.insert("constraints".into(), json!(names));
         }
-        if kind == "demotion" {
-            for n in e.names() {
-                if let Some(i) = self.info.columns.iter().position(|c| c.name == n.as_str()) {
-                    self.stats[i].demoted_at.get_or_insert(e.t);
-                }
-            }
+        if self.ev.write(&Value::Object(m).to_string())? {
+            self.absorb(kind, e.t, &names, e.text.as_str());
         }
-        if kind == "deadline_miss" {
-            // counted by the caller, who knows which task
-        }
-        writeln!(self.ev, "{}", Value::Object(m))
+        Ok(())
     }
 
     pub fn events_dropped(&mut self, n: u32) {
@@ -389,7 +651,6 @@ impl Recorder {
     /// Finish: flush files and write summary.json. Returns whether SPEC §8 properties held.
     pub fn finish(mut self, dir: &Path) -> std::io::Result<bool> {
         self.tel.flush()?;
-        self.ev.flush()?;
         if let Some(t0) = self.open_since {
             self.intervals.push([t0, self.info.duration_s]);
         }
@@ -493,7 +754,7 @@ pub fn ratios(limits: &Limits, ctrl: Controller, w: &[f64; 3], a: &[f64; 3]) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ipc_types::{AttitudeState, Ellipsoids, Header};
+    use ipc_types::{AttitudeState, Ellipsoids, Header, Name};
 
     fn info() -> RunInfo {
         let d = std::f64::consts::PI / 180.0;
@@ -564,5 +825,196 @@ mod tests {
         r.finish(&dir).unwrap();
         assert_eq!(mismatches(&dir), 1);
         let _ = std::fs::remove_dir_all(&base);
+    }
+
+    fn columns() -> Vec<Column> {
+        vec![
+            Column {
+                name: "SUN".into(),
+                half_angle: 0.3,
+                max_time: 0.0,
+                ctype: ConstraintType::Avoid,
+            },
+            Column {
+                name: "T".into(),
+                half_angle: 0.2,
+                max_time: 5.0,
+                ctype: ConstraintType::Avoid,
+            },
+        ]
+    }
+
+    /// Row `k` of a run that engages, changes its separations and accumulators, and rejoins.
+    fn varied_row(k: u64) -> DetectTelemetry {
+        let mut t = pass_row(k);
+        t.header.t = k as f64 * DETECT_PERIOD_S;
+        t.n_constraints = 2;
+        t.names[0] = Name::new("SUN").unwrap();
+        t.names[1] = Name::new("T").unwrap();
+        let x = k as f64;
+        t.sep[0] = 0.31 + 0.05 * (0.13 * x).sin();
+        t.sep[1] = 0.25 + 0.1 * (0.07 * x).cos();
+        t.tacc[1] = if (30..60).contains(&k) {
+            (k - 30) as f64 * 0.125
+        } else {
+            0.0
+        };
+        t.rate_ratio = 0.5 + 0.4 * (0.05 * x).sin().abs();
+        t.accel_ratio = 0.3 + 0.6 * (0.11 * x).cos().abs();
+        if (20..70).contains(&k) {
+            t.cmd.mode = Mode::Escape.code();
+            t.cmd.flags = ipc_types::cmd_flags::ENGAGED;
+            t.cmd.state.w[0] += 1e-6 * x;
+            t.imminent_mask = (k < 50) as u32;
+        }
+        t
+    }
+
+    fn events_at(k: u64) -> Vec<Event> {
+        let mut v = Vec::new();
+        if k.is_multiple_of(9) {
+            v.push(Event::new(k, Severity::ActivityLo, EventKind::Info, "tick"));
+        }
+        if k == 40 {
+            v.push(
+                Event::new(k, Severity::WarningHi, EventKind::Demotion, "demoted")
+                    .with_names([&Name::new("T").unwrap()]),
+            );
+        }
+        if k == 33 || k == 45 {
+            v.push(Event::new(
+                k,
+                Severity::WarningHi,
+                EventKind::DeadlineMiss,
+                "avoidance result missing at its apply epoch",
+            ));
+        }
+        v
+    }
+
+    fn info_with_columns() -> RunInfo {
+        RunInfo {
+            columns: columns(),
+            duration_s: 100.0 * DETECT_PERIOD_S,
+            ..info()
+        }
+    }
+
+    /// Feed rows `from..to` and their events, checkpointing every 8 rows as the recorder process does.
+    fn feed(r: &mut Recorder, dir: &Path, from: u64, to: u64) {
+        for k in from..to {
+            for e in events_at(k) {
+                r.event(&e).unwrap();
+            }
+            if k % 17 == 5 {
+                r.gap_row(k, None).unwrap();
+            } else {
+                r.row(&varied_row(k), None, &[], false).unwrap();
+            }
+            if (k + 1) % 8 == 0 {
+                r.checkpoint(dir).unwrap();
+            }
+        }
+    }
+
+    #[test]
+    fn a_killed_recorder_resumes_to_the_same_files_as_an_uninterrupted_one() {
+        let base = std::env::temp_dir().join(format!("cmt-rec-resume-{}", std::process::id()));
+        let whole = base.join("whole");
+        let mut r = Recorder::create(&whole, info_with_columns()).unwrap();
+        feed(&mut r, &whole, 0, 100);
+        r.finish(&whole).unwrap();
+        let want_tel = std::fs::read(whole.join("telemetry.csv")).unwrap();
+        let want_sum = std::fs::read_to_string(whole.join("summary.json")).unwrap();
+        let want_ev = std::fs::read(whole.join("events.jsonl")).unwrap();
+        // killed at several points, inside and outside the engaged interval and the demotion
+        for kill_at in [3u64, 21, 37, 44, 63, 99] {
+            let dir = base.join(format!("killed{kill_at}"));
+            let mut r = Recorder::create(&dir, info_with_columns()).unwrap();
+            r.checkpoint(&dir).unwrap();
+            feed(&mut r, &dir, 0, kill_at);
+            // SIGKILL: nothing buffered in the process reaches the files, nothing is finished
+            std::mem::forget(r);
+            let mut r = Recorder::resume(&dir, info_with_columns())
+                .unwrap()
+                .expect("a checkpoint");
+            let from = r.rows();
+            assert_eq!(from, kill_at / 8 * 8, "resumes at the last checkpoint");
+            // the telemetry of the last real row comes again with the topic's history
+            if let Some(e) = r.wants_last() {
+                r.set_last(&varied_row(e));
+            }
+            // the topics' history hands the restarted recorder events it had written before the kill
+            // (older than its checkpoint, and since) and the rows since its checkpoint
+            for k in from.saturating_sub(20)..from {
+                for e in events_at(k) {
+                    r.event(&e).unwrap();
+                }
+            }
+            feed(&mut r, &dir, from, 100);
+            r.finish(&dir).unwrap();
+            assert_eq!(
+                std::fs::read(dir.join("telemetry.csv")).unwrap(),
+                want_tel,
+                "telemetry after a kill at row {kill_at}"
+            );
+            assert_eq!(
+                std::fs::read_to_string(dir.join("summary.json")).unwrap(),
+                want_sum,
+                "summary after a kill at row {kill_at}"
+            );
+            assert_eq!(
+                std::fs::read(dir.join("events.jsonl")).unwrap(),
+                want_ev,
+                "events after a kill at row {kill_at}"
+            );
+        }
+        // the run exercised what is restored: an interval, a demotion, misses, gaps, a timed cone
+        let s: Value = serde_json::from_str(&want_sum).unwrap();
+        assert_eq!(s["avoidance_intervals"].as_array().unwrap().len(), 1);
+        assert_eq!(s["deadline_misses"]["avoid"], 2);
+        assert!(s["cycles"]["gaps"].as_u64().unwrap() >= 5);
+        assert!(s["constraints"]["T"]["demoted_at_s"].as_f64().is_some());
+        let _ = std::fs::remove_dir_all(&base);
+    }
+
+    #[test]
+    fn a_checkpoint_of_another_scenario_is_refused_and_changes_nothing() {
+        let dir = std::env::temp_dir().join(format!("cmt-rec-refuse-{}", std::process::id()));
+        let mut r = Recorder::create(&dir, info_with_columns()).unwrap();
+        feed(&mut r, &dir, 0, 16);
+        std::mem::forget(r);
+        let before = std::fs::read(dir.join("telemetry.csv")).unwrap();
+        let other = RunInfo {
+            columns: columns()[..1].to_vec(),
+            ..info_with_columns()
+        };
+        let e = Recorder::resume(&dir, other).err().expect("refused");
+        assert!(e.to_string().contains(STATE_FILE), "{e}");
+        assert_eq!(std::fs::read(dir.join("telemetry.csv")).unwrap(), before);
+        // no checkpoint at all: nothing to resume
+        std::fs::remove_file(dir.join(STATE_FILE)).unwrap();
+        assert!(Recorder::resume(&dir, info_with_columns())
+            .unwrap()
+            .is_none());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_reopened_line_log_drops_an_unfinished_line_and_writes_a_redelivered_one_once() {
+        let dir = std::env::temp_dir().join(format!("cmt-linelog-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("log");
+        std::fs::write(&p, "a\nb\nb\nc\nunfinish").unwrap();
+        let (mut log, lines) = LineLog::reopen(&p).unwrap();
+        assert_eq!(lines, ["a", "b", "b", "c"]);
+        // history re-delivers b, b, c (already there) and then the new d, b
+        let wrote: Vec<bool> = ["b", "b", "c", "d", "b"]
+            .iter()
+            .map(|l| log.write(l).unwrap())
+            .collect();
+        assert_eq!(wrote, [false, false, false, true, true]);
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "a\nb\nb\nc\nd\nb\n");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

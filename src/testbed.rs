@@ -17,7 +17,7 @@
 //! stops everything at the end.
 
 use crate::bus::{self, topics, Bus, BusError, TopicOpts, Wake};
-use crate::record::{Recorder, RunInfo};
+use crate::record::{LineLog, Recorder, RunInfo};
 use crate::scenario::Scenario;
 use crate::sim::{cycles, run_info, Services};
 use ipc_types::*;
@@ -187,7 +187,7 @@ impl Pace {
         let (bound, timing) = if cfg.lockstep {
             (
                 Some(bus.subscriber::<Progress>(topics::RELEASE, topic_opts(4))?),
-                Some(bus.subscriber::<TimingRecord>(topics::TIMING, topic_opts(256))?),
+                Some(bus.subscriber::<TimingRecord>(topics::TIMING, record_opts())?),
             )
         } else {
             (None, None)
@@ -519,6 +519,27 @@ fn topic_opts(buffer: usize) -> TopicOpts {
     TopicOpts { history: 1, buffer }
 }
 
+/// Samples the recorder's topics (telemetry, events, timing, plant states, IVP vectors) keep for a late
+/// subscriber: a restarted recorder rewrites the rows after its last checkpoint and whatever came while
+/// it was down from them (128 cycles: 16 s at speed 1, 0.8 s at 20x).
+const RECORD_HISTORY: usize = 128;
+
+/// The recorder's topics (see [`RECORD_HISTORY`]).
+fn record_opts() -> TopicOpts {
+    TopicOpts {
+        history: RECORD_HISTORY,
+        buffer: 256,
+    }
+}
+
+/// The IVP topic: read by detection and by the recorder (see [`RECORD_HISTORY`]).
+fn vector_opts() -> TopicOpts {
+    TopicOpts {
+        history: RECORD_HISTORY,
+        buffer: RECORD_HISTORY,
+    }
+}
+
 /// ACM and IVP topics: a restarted detection is handed the epochs published while it was down (a
 /// lock-step run has up to `LOCKSTEP_LEAD` of them in flight).
 fn source_opts() -> TopicOpts {
@@ -561,14 +582,17 @@ fn service(name: &str, dir: &Path) -> Result<(), String> {
 fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
     let out = bus.publisher::<AcmCommand>(topics::ACM, source_opts())?;
-    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, record_opts())?;
     let mut inbox = FaultInbox::new(bus)?;
     announce_ready(cfg, "acm");
     let mut link = crate::faults::LinkFaults::<AcmCommand>::new("acm");
     let p = cfg.period_ns();
     let mut pace = Pace::new(cfg, bus)?;
     for k in pace.start_epoch(cfg)..cfg.cycles {
-        let Some(rel) = pace.release(bus, cfg, k, || out.update_connections()) else {
+        let Some(rel) = pace.release(bus, cfg, k, || {
+            out.update_connections();
+            tim.connect();
+        }) else {
             break;
         };
         let wake = now_ns();
@@ -591,8 +615,8 @@ fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
 
 fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
-    let out = bus.publisher::<VectorSet>(topics::VECTORS, source_opts())?;
-    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let out = bus.publisher::<VectorSet>(topics::VECTORS, vector_opts())?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, record_opts())?;
     let mut inbox = FaultInbox::new(bus)?;
     announce_ready(cfg, "ivp");
     let mut link = crate::faults::LinkFaults::<VectorSet>::new("ivp");
@@ -600,7 +624,10 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let p = cfg.period_ns();
     let mut pace = Pace::new(cfg, bus)?;
     for k in pace.start_epoch(cfg)..cfg.cycles {
-        let Some(rel) = pace.release(bus, cfg, k, || out.update_connections()) else {
+        let Some(rel) = pace.release(bus, cfg, k, || {
+            out.update_connections();
+            tim.connect();
+        }) else {
             break;
         };
         let wake = now_ns();
@@ -626,6 +653,19 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
 fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
     let mut det = sv.monitor.detect;
+    // the inputs are subscribed before the timing records (in `Pace`): a producer re-offers both
+    // histories to a restarted detection in that order, so its record of having finished a cycle is
+    // never seen before the data it published in it
+    let acm_s = bus.subscriber::<AcmCommand>(topics::ACM, source_opts())?;
+    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, vector_opts())?;
+    let res_s = bus.subscriber::<AvoidResult>(topics::AVOID_RESULT, topic_opts(8))?;
+    let gnd_s = bus.subscriber::<GroundCommand>(
+        topics::GROUND,
+        TopicOpts {
+            history: 0,
+            buffer: 64,
+        },
+    )?;
     let mut pace = Pace::new(cfg, bus)?;
     let start_epoch = pace.start_epoch(cfg);
     // a restarted detection resumes from the last checkpoint its predecessor published
@@ -654,19 +694,9 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             ),
         }
     }
-    let acm_s = bus.subscriber::<AcmCommand>(topics::ACM, source_opts())?;
-    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, source_opts())?;
-    let res_s = bus.subscriber::<AvoidResult>(topics::AVOID_RESULT, topic_opts(8))?;
-    let gnd_s = bus.subscriber::<GroundCommand>(
-        topics::GROUND,
-        TopicOpts {
-            history: 0,
-            buffer: 64,
-        },
-    )?;
     let cmd_p = bus.publisher::<CmtCommand>(topics::COMMAND, source_opts())?;
-    let tel_p = bus.publisher::<DetectTelemetry>(topics::TELEMETRY, topic_opts(256))?;
-    let ev_p = bus.publisher::<Event>(topics::EVENTS, topic_opts(256))?;
+    let tel_p = bus.publisher::<DetectTelemetry>(topics::TELEMETRY, record_opts())?;
+    let ev_p = bus.publisher::<Event>(topics::EVENTS, record_opts())?;
     let req_p = bus.publisher::<AvoidRequest>(topics::AVOID_REQUEST, topic_opts(4))?;
     let rep_p = bus.publisher::<GroundReply>(
         topics::GROUND_REPLY,
@@ -675,7 +705,7 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             buffer: 64,
         },
     )?;
-    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, record_opts())?;
     let ws = bus::waitset()?;
     let _g1 = ws
         .attach_notification(acm_s.listener())
@@ -774,9 +804,11 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
                 break;
             }
             let left = if pace.lockstep() {
-                // a restarted plant or avoidance is handed what it missed while the run waits
+                // a restarted plant, avoidance or recorder is handed what it missed while the run waits
                 cmd_p.update_connections();
                 req_p.update_connections();
+                tel_p.update_connections();
+                tim.connect();
                 left.min(20_000_000)
             } else {
                 left
@@ -851,6 +883,8 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             request_out = Some(out);
         }
         tel_p.send(o.telemetry)?;
+        // events are rare: a restarted recorder is handed their history now, not at the next event
+        ev_p.connect();
         for e in &o.events {
             ev_p.send(*e)?;
         }
@@ -892,8 +926,8 @@ fn ipc_types_input<'a>(
 fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
     let req_s = bus.subscriber::<AvoidRequest>(topics::AVOID_REQUEST, topic_opts(4))?;
     let res_p = bus.publisher::<AvoidResult>(topics::AVOID_RESULT, topic_opts(8))?;
-    let ev_p = bus.publisher::<Event>(topics::EVENTS, topic_opts(256))?;
-    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let ev_p = bus.publisher::<Event>(topics::EVENTS, record_opts())?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, record_opts())?;
     let ws = bus::waitset()?;
     let _g = ws
         .attach_notification(req_s.listener())
@@ -910,8 +944,11 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
     };
     while now_ns() < last {
         let wake = bus::wait(&ws, Duration::from_millis(50))?;
-        // a restarted detection is handed the last result (it may still be due)
+        // a restarted detection is handed the last result (it may still be due), a restarted recorder
+        // the events and timing records it missed
         res_p.update_connections();
+        ev_p.connect();
+        tim.connect();
         match wake {
             Wake::Terminate => break,
             Wake::Timeout => continue,
@@ -980,8 +1017,8 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
 fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
     let cmd_s = bus.subscriber::<CmtCommand>(topics::COMMAND, source_opts())?;
-    let out = bus.publisher::<PlantState>(topics::PLANT, topic_opts(64))?;
-    let tim = bus.publisher::<TimingRecord>(topics::TIMING, topic_opts(256))?;
+    let out = bus.publisher::<PlantState>(topics::PLANT, record_opts())?;
+    let tim = bus.publisher::<TimingRecord>(topics::TIMING, record_opts())?;
     announce_ready(cfg, "plant");
     let Some(mut plant) = sv.plant else {
         // no plant in this scenario: nothing to do but stay alive until the end
@@ -1000,7 +1037,7 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
     let mut k0 = pace.start_epoch(cfg);
     // a restarted plant continues from its last published state (the supervisor keeps a copy)
     // (kept for the process's lifetime: a dropped publisher takes its unread samples with it)
-    let ev_p = bus.publisher::<Event>(topics::EVENTS, topic_opts(256))?;
+    let ev_p = bus.publisher::<Event>(topics::EVENTS, record_opts())?;
     if pace.restarted {
         let store = bus.subscriber::<PlantState>(topics::PLANT_STORE, topic_opts(2))?;
         let until = now_ns() + 300_000_000;
@@ -1062,6 +1099,9 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
                 break;
             }
             let left = if pace.lockstep() {
+                // a restarted recorder is handed what it missed while the run waits
+                out.update_connections();
+                tim.connect();
                 left.min(20_000_000)
             } else {
                 left
@@ -1070,6 +1110,7 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
                 return Ok(());
             }
         }
+        ev_p.connect();
         let start = now_ns();
         let st = match buf.remove(&k) {
             Some(c) => {
@@ -1117,23 +1158,121 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
     v[i.clamp(1, v.len()) - 1]
 }
 
+/// `timing.csv`'s header.
+const TIMING_HEADER: &str = "task,epoch,release_s,wake_latency_us,exec_us,response_us,deadline_miss,slip,start_us,out_us,inputs_dropped,input_late";
+
+/// The timing totals of the recorder: per task wake-up latency, execution and response samples (µs),
+/// misses, slips, inputs dropped; inputs late overall.
+struct TimingTotals {
+    samples: Vec<[Vec<f64>; 3]>,
+    misses: [u64; 5],
+    slips: [u64; 5],
+    dropped: [u64; 5],
+    inputs_late: u64,
+}
+
+impl TimingTotals {
+    fn new() -> TimingTotals {
+        TimingTotals {
+            samples: TASKS.iter().map(|_| [vec![], vec![], vec![]]).collect(),
+            misses: [0; 5],
+            slips: [0; 5],
+            dropped: [0; 5],
+            inputs_late: 0,
+        }
+    }
+
+    /// Count one row of `timing.csv` (as written by [`TimingTotals::line`]); false if it is not one.
+    fn add_line(&mut self, l: &str) -> bool {
+        let f: Vec<&str> = l.split(',').collect();
+        let Some(i) = TASKS.iter().position(|t| Some(t) == f.first()) else {
+            return false;
+        };
+        let num = |j: usize| f.get(j).and_then(|x| x.parse::<f64>().ok());
+        let (Some(lat), Some(exec), Some(resp)) = (num(3), num(4), num(5)) else {
+            return false;
+        };
+        let flag = |j: usize| f.get(j).is_some_and(|x| *x == "1");
+        self.samples[i][0].push(lat);
+        self.samples[i][1].push(exec);
+        self.samples[i][2].push(resp);
+        self.misses[i] += flag(6) as u64;
+        self.slips[i] += flag(7) as u64;
+        self.dropped[i] += num(10).unwrap_or(0.0) as u64;
+        self.inputs_late += flag(11) as u64;
+        true
+    }
+
+    /// The `timing.csv` row of a record.
+    fn line(cfg: &RunConfig, t: &TimingRecord) -> String {
+        let i = (t.task as usize).min(4);
+        format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{}",
+            TASKS[i],
+            t.epoch,
+            t.release_ns as f64 / 1e9 * cfg.speed,
+            (t.wake_ns - t.release_ns) as f64 / 1e3,
+            (t.end_ns - t.start_ns) as f64 / 1e3,
+            (t.end_ns - t.release_ns) as f64 / 1e3,
+            t.flags & 1,
+            (t.flags >> 1) & 1,
+            t.start_ns as f64 / 1e3,
+            t.out_ns as f64 / 1e3,
+            t.dropped,
+            (t.flags >> 2) & 1
+        )
+    }
+}
+
+/// Rows between the recorder's checkpoints (a restarted recorder rewrites at most this many, from the
+/// topics' history).
+const RECORDER_CHECKPOINT_ROWS: u64 = 8;
+
 fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
-    let tel_s = bus.subscriber::<DetectTelemetry>(topics::TELEMETRY, topic_opts(256))?;
-    let ev_s = bus.subscriber::<Event>(topics::EVENTS, topic_opts(256))?;
-    let pl_s = bus.subscriber::<PlantState>(topics::PLANT, topic_opts(64))?;
-    let tim_s = bus.subscriber::<TimingRecord>(topics::TIMING, topic_opts(256))?;
-    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, source_opts())?;
+    let tel_s = bus.subscriber::<DetectTelemetry>(topics::TELEMETRY, record_opts())?;
+    let ev_s = bus.subscriber::<Event>(topics::EVENTS, record_opts())?;
+    let pl_s = bus.subscriber::<PlantState>(topics::PLANT, record_opts())?;
+    let tim_s = bus.subscriber::<TimingRecord>(topics::TIMING, record_opts())?;
+    let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, vector_opts())?;
     let info: RunInfo = run_info(sc);
     let plant = info.plant;
-    let mut rec = Recorder::create(&cfg.out, info).map_err(|e| BusError(e.to_string()))?;
-    let mut tcsv = std::io::BufWriter::new(
-        std::fs::File::create(cfg.out.join("timing.csv")).map_err(|e| BusError(e.to_string()))?,
-    );
-    use std::io::Write;
-    let _ = writeln!(
-        tcsv,
-        "task,epoch,release_s,wake_latency_us,exec_us,response_us,deadline_miss,slip,start_us,out_us"
-    );
+    let io = |e: std::io::Error| BusError(e.to_string());
+    // a restarted recorder continues the files its predecessor left (from its last checkpoint)
+    let resumed = Recorder::resume(&cfg.out, info.clone()).map_err(io)?;
+    let restarted = resumed.is_some();
+    let mut totals = TimingTotals::new();
+    let (mut rec, mut tcsv) = match resumed {
+        Some(r) => {
+            let (log, lines) = LineLog::reopen(&cfg.out.join("timing.csv")).map_err(io)?;
+            for l in lines.iter().skip(1) {
+                totals.add_line(l);
+            }
+            (r, log)
+        }
+        None => {
+            let r = Recorder::create(&cfg.out, info).map_err(io)?;
+            let mut log = LineLog::create(&cfg.out.join("timing.csv")).map_err(io)?;
+            log.write(TIMING_HEADER).map_err(io)?;
+            (r, log)
+        }
+    };
+    let mut next = rec.rows();
+    if restarted {
+        let now_k = if cfg.lockstep {
+            next
+        } else {
+            cfg.current_epoch()
+        };
+        rec.event(&Event::new(
+            now_k,
+            Severity::WarningHi,
+            EventKind::Fault,
+            &format!("recorder restarted: resumed from its checkpoint at row {next}"),
+        ))
+        .map_err(io)?;
+    } else {
+        rec.checkpoint(&cfg.out).map_err(io)?;
+    }
     let ws = bus::waitset()?;
     let _g = ws
         .attach_notification(tel_s.listener())
@@ -1146,12 +1285,6 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     let mut tel: BTreeMap<u64, DetectTelemetry> = BTreeMap::new();
     let mut pl: BTreeMap<u64, PlantState> = BTreeMap::new();
     let mut vecs: BTreeMap<u64, VectorSet> = BTreeMap::new();
-    let mut stats: Vec<[Vec<f64>; 3]> = TASKS.iter().map(|_| [vec![], vec![], vec![]]).collect();
-    let mut misses = [0u64; 5];
-    let mut slips = [0u64; 5];
-    let mut dropped = [0u64; 5];
-    let mut inputs_late = 0u64;
-    let mut next = 0u64;
     let p = cfg.period_ns();
     let mut give_up = cfg.release_ns(cfg.cycles) + 2_000_000_000 + 20 * p;
     // lock-step: the recorder's progress is the run's clock
@@ -1163,7 +1296,9 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
         give_up = last_advance + 3 * LOCKSTEP_PATIENCE_NS;
     }
     let mut terminate = false;
-    let io = |e: std::io::Error| BusError(e.to_string());
+    // a restarted recorder is handed the topics' history by each producer's next send: it writes no
+    // gap row before that has had time to come
+    let hold_until = if restarted { now_ns() + 2 * p } else { 0 };
     while next < cfg.cycles {
         if bus::wait(&ws, Duration::from_nanos(p as u64))? == Wake::Terminate {
             terminate = true;
@@ -1172,6 +1307,8 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
         while let Some(t) = tel_s.recv()? {
             if t.header.epoch >= next {
                 tel.insert(t.header.epoch, t);
+            } else if rec.wants_last() == Some(t.header.epoch) {
+                rec.set_last(&t);
             }
         }
         while let Some(s) = pl_s.recv()? {
@@ -1182,39 +1319,13 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
         }
         while let Some(e) = ev_s.recv()? {
             rec.event(&e).map_err(io)?;
-            if e.kind == EventKind::DeadlineMiss.code() {
-                rec.count_deadline_miss(e.text.as_str().starts_with("avoidance"));
-            }
         }
         while let Some(t) = tim_s.recv()? {
-            let i = (t.task as usize).min(4);
-            let lat = (t.wake_ns - t.release_ns) as f64 / 1e3;
-            let exec = (t.end_ns - t.start_ns) as f64 / 1e3;
-            let resp = (t.end_ns - t.release_ns) as f64 / 1e3;
-            stats[i][0].push(lat);
-            stats[i][1].push(exec);
-            stats[i][2].push(resp);
-            if t.flags & 1 != 0 {
-                misses[i] += 1;
+            let l = TimingTotals::line(cfg, &t);
+            // a record re-delivered after a restart of the recorder is already counted
+            if tcsv.write(&l).map_err(io)? {
+                totals.add_line(&l);
             }
-            if t.flags & 2 != 0 {
-                slips[i] += 1;
-            }
-            dropped[i] += t.dropped as u64;
-            if t.flags & 4 != 0 {
-                inputs_late += 1;
-            }
-            let _ = writeln!(
-                tcsv,
-                "{},{},{},{lat},{exec},{resp},{},{},{},{}",
-                TASKS[i],
-                t.epoch,
-                t.release_ns as f64 / 1e9 * cfg.speed,
-                t.flags & 1,
-                (t.flags >> 1) & 1,
-                t.start_ns as f64 / 1e3,
-                t.out_ns as f64 / 1e3
-            );
         }
         let now = now_ns();
         // write every row that is complete; mark gaps once a later cycle is complete and this one's
@@ -1225,11 +1336,12 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
             }
             let have_t = tel.contains_key(&next);
             let have_p = !plant || pl.contains_key(&(next + 1));
-            let late = if cfg.lockstep {
-                now > last_advance + LOCKSTEP_PATIENCE_NS
-            } else {
-                now > cfg.release_ns(next) + 4 * p
-            };
+            let late = now > hold_until
+                && if cfg.lockstep {
+                    now > last_advance + LOCKSTEP_PATIENCE_NS
+                } else {
+                    now > cfg.release_ns(next) + 4 * p
+                };
             if have_t && (have_p || late) {
                 let t = tel
                     .remove(&next)
@@ -1247,6 +1359,9 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
             pl.retain(|e, _| *e > next);
             vecs.retain(|e, _| *e > next);
             next += 1;
+            if next.is_multiple_of(RECORDER_CHECKPOINT_ROWS) {
+                rec.checkpoint(&cfg.out).map_err(io)?;
+            }
             if cfg.lockstep {
                 prog_seq += 1;
                 prog_p.send(Progress {
@@ -1265,10 +1380,16 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
         rec.gap_row(next, pl.get(&(next + 1))).map_err(io)?;
         next += 1;
     }
-    let _ = tcsv.flush();
     let mut timing = serde_json::Map::new();
+    let TimingTotals {
+        mut samples,
+        misses,
+        slips,
+        dropped,
+        inputs_late,
+    } = totals;
     for (i, name) in TASKS.iter().enumerate() {
-        let [l, e, r] = &mut stats[i];
+        let [l, e, r] = &mut samples[i];
         let summ = |v: &mut Vec<f64>| json!({"p50": pct(v, 50.0), "p99": pct(v, 99.0), "p999": pct(v, 99.9), "max": pct(v, 100.0)});
         timing.insert(
             name.to_string(),
@@ -1366,6 +1487,7 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
     std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
     for f in [
         "recorder.done",
+        crate::record::STATE_FILE,
         "summary.json",
         "telemetry.csv",
         "events.jsonl",
@@ -1401,7 +1523,7 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         )
         .map_err(|e| e.to_string())?;
     let ev_p = bus
-        .publisher::<Event>(topics::EVENTS, topic_opts(256))
+        .publisher::<Event>(topics::EVENTS, record_opts())
         .map_err(|e| e.to_string())?;
     let cp_s = bus
         .subscriber::<DetectCheckpoint>(topics::CHECKPOINT, topic_opts(4))
@@ -1411,7 +1533,7 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         .map_err(|e| e.to_string())?;
     let mut last_cp: Option<DetectCheckpoint> = None;
     let pl_s = bus
-        .subscriber::<PlantState>(topics::PLANT, topic_opts(64))
+        .subscriber::<PlantState>(topics::PLANT, record_opts())
         .map_err(|e| e.to_string())?;
     let pl_store = bus
         .publisher::<PlantState>(topics::PLANT_STORE, topic_opts(2))
@@ -1527,6 +1649,8 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         if let Some(s) = &last_pl {
             let _ = pl_store.send(*s);
         }
+        // a restarted recorder is handed the supervisor's events it missed
+        ev_p.connect();
         while let Some((e, f)) = faults.last().cloned() {
             let lead = if f.kind.needs_processes() {
                 0
@@ -1823,7 +1947,7 @@ pub fn fault(dir: &Path, words: &[String]) -> Result<String, String> {
     let bus = Bus::open(&cfg.run_id, &format!("fault-{}", std::process::id()))
         .map_err(|e| e.to_string())?;
     let ev_p = bus
-        .publisher::<Event>(topics::EVENTS, topic_opts(256))
+        .publisher::<Event>(topics::EVENTS, record_opts())
         .map_err(|e| e.to_string())?;
     let k = live_epoch(&cfg, &bus);
     let pid = || -> Result<i32, String> {

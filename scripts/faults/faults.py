@@ -34,6 +34,9 @@ CASES = {
                         response='restarted; detection extrapolates the last vectors meanwhile')),
     'kill_plant':     ('timeline', 'kill plant', 40, dict(event=r'process plant .* died', within=1.0,
                         response='restarted from its last published state')),
+    'kill_recorder':  ('timeline', 'kill recorder', 40, dict(event=r'recorder restarted: resumed from its checkpoint', within=2.0,
+                        max_gaps=0,
+                        response='restarted; resumes its files from its last checkpoint (every 8 rows), rewrites the rows since from the topics\' history: no row lost')),
     'stop_plant':     ('timeline', 'stop plant 1.0', 40, dict(event=r'process plant .* stopped', within=1.0,
                         response='reported; detection and the others keep running')),
     'stop_detect':    ('timeline', 'stop detect 0.5', 40, dict(event=r'process detect .* stopped', within=1.0,
@@ -90,7 +93,7 @@ CASES = {
 }
 
 # the CI subset (a representative one of each class)
-CI = ['kill_avoid_live', 'kill_detect', 'overrun_avoid', 'corrupt_acm_nan', 'ground_bad']
+CI = ['kill_avoid_live', 'kill_detect', 'kill_recorder', 'overrun_avoid', 'corrupt_acm_nan', 'ground_bad']
 
 
 def run_case(name, speed, binary, keep=None):
@@ -180,6 +183,8 @@ def run_case(name, speed, binary, keep=None):
         cyc = summary.get('cycles', {})
         if cyc.get('rows') != 5600:
             problems.append(f'{cyc.get("rows")} rows, expected one per cycle (5600)')
+        if 'max_gaps' in exp and cyc.get('gaps', 0) > exp['max_gaps']:
+            problems.append(f'{cyc.get("gaps")} gap rows, at most {exp["max_gaps"]} expected')
         if 'misses' in exp:
             m = summary['deadline_misses']['detect'] + summary['deadline_misses']['avoid']
             if m > exp['misses']:
