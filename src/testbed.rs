@@ -242,13 +242,28 @@ impl Pace {
     /// Wait for the release of source cycle `k`; its release time stamp, or None on a termination request.
     /// `idle` runs while waiting (a source re-offers its history to a restarted subscriber).
     fn release(&mut self, bus: &Bus, cfg: &RunConfig, k: u64, idle: impl Fn()) -> Option<i64> {
+        self.release_early(bus, cfg, k, 0, idle)
+    }
+
+    /// As [`Pace::release`], `lead_ns` before cycle `k`'s release (IVP publishes an epoch's vectors half
+    /// a period ahead: they are known in advance, and detection then waits for ACM alone). In lock-step a
+    /// non-zero lead releases cycle `k` with cycle `k − 1`.
+    fn release_early(
+        &mut self,
+        bus: &Bus,
+        cfg: &RunConfig,
+        k: u64,
+        lead_ns: i64,
+        idle: impl Fn(),
+    ) -> Option<i64> {
         if !self.lockstep() {
-            let rel = cfg.release_ns(k);
+            let rel = cfg.release_ns(k) - lead_ns;
             return release_precisely(bus, rel, cfg.period_ns()).then_some(rel);
         }
+        let ahead = (lead_ns > 0) as u64;
         loop {
             self.poll();
-            if self.rows > k {
+            if self.rows + ahead > k {
                 return Some(now_ns());
             }
             if let Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) =
@@ -621,10 +636,11 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     announce_ready(cfg, "ivp");
     let mut link = crate::faults::LinkFaults::<VectorSet>::new("ivp");
     let mut ivp_faults = crate::faults::IvpFaults::default();
-    let p = cfg.period_ns();
+    // an epoch's vectors go out half a period before its release: off the chain's critical path
+    let lead = cfg.period_ns() / 2;
     let mut pace = Pace::new(cfg, bus)?;
     for k in pace.start_epoch(cfg)..cfg.cycles {
-        let Some(rel) = pace.release(bus, cfg, k, || {
+        let Some(rel) = pace.release_early(bus, cfg, k, lead, || {
             out.update_connections();
             tim.connect();
         }) else {
@@ -644,7 +660,17 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
         let end = now_ns();
         tim.send(TimingRecord {
             out_ns: out_t - cfg.t0_ns,
-            ..timing(3, k, rel, wake, wake, end, pace.deadline(rel, p), cfg.t0_ns)
+            // due by its epoch's release
+            ..timing(
+                3,
+                k,
+                rel,
+                wake,
+                wake,
+                end,
+                pace.deadline(rel, lead),
+                cfg.t0_ns,
+            )
         })?;
     }
     Ok(())
@@ -1328,8 +1354,9 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
             }
         }
         let now = now_ns();
-        // write every row that is complete; mark gaps once a later cycle is complete and this one's
-        // grace (4 cycles after its release) has passed
+        // write every row that is complete; mark a gap once the cycle is known to be lost: in real time
+        // when a later cycle's telemetry has come (detection runs its cycles in order, so a stalled one
+        // that finishes late still gets its row), in lock-step after the patience
         loop {
             if next >= cfg.cycles {
                 break;
@@ -1351,7 +1378,14 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
                     .map(|v| crate::sim::geos(&table, v))
                     .unwrap_or([None; MAX_CONSTRAINTS]);
                 rec.row(&t, pl.get(&(next + 1)), &g, false).map_err(io)?;
-            } else if !have_t && (late || terminate) {
+            } else if !have_t
+                && (terminate
+                    || if cfg.lockstep {
+                        late
+                    } else {
+                        now > hold_until && tel.keys().next().is_some_and(|e| *e > next)
+                    })
+            {
                 rec.gap_row(next, pl.get(&(next + 1))).map_err(io)?;
             } else {
                 break;
