@@ -401,10 +401,12 @@ fn rt_setup(role: &str, o: RtOpts) -> Value {
     if o.affinity {
         // SAFETY: sysconf is a plain query.
         let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
-        // the periodic chain shares the last CPU; avoidance and the recorder the first
+        // the sources (ACM, IVP) on the last CPU; detection and the controller on the first, with
+        // avoidance and the recorder below them: detection busy-polls for ACM's command around the
+        // release (see `run_detect`), so it must not share a CPU with ACM
         let cpu = match role {
-            "avoid" | "recorder" => 0,
-            _ => n - 1,
+            "detect" | "plant" => n - 1,
+            _ => 0,
         };
         // SAFETY: the cpu set is zeroed and filled with a valid index before use.
         let r = unsafe {
@@ -585,7 +587,13 @@ fn service(name: &str, dir: &Path) -> Result<(), String> {
     let r = match name {
         "acm" => run_acm(&cfg, &sc, &bus),
         "ivp" => run_ivp(&cfg, &sc, &bus),
-        "detect" => run_detect(&cfg, &sc, &bus),
+        "detect" => {
+            // busy-poll for the inputs around the release only on a CPU of its own (not ACM's)
+            // SAFETY: plain sysconf query.
+            let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1);
+            let spin = !cfg.lockstep && n > 1 && rt["cpu"].as_u64() == Some(n as u64 - 1);
+            run_detect(&cfg, &sc, &bus, spin)
+        }
         "avoid" => run_avoid(&cfg, &bus),
         "plant" => run_plant(&cfg, &sc, &bus),
         "recorder" => run_recorder(&cfg, &sc, &bus),
@@ -676,7 +684,10 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     Ok(())
 }
 
-fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
+/// Detection. `spin`: in real time, busy-poll for ACM's command from shortly before the release (the
+/// window of [`release_precisely`]) instead of blocking: a vCPU woken from idle costs about 100 µs here,
+/// a poll less than 1 µs (measured by `cmt bench`). Only on a CPU without ACM.
+fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
     let mut det = sv.monitor.detect;
     // the inputs are subscribed before the timing records (in `Pace`): a producer re-offers both
@@ -805,11 +816,19 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
         }
         // wait for ACM and IVP of epoch k, until the input deadline
         let input_deadline = pace.input_deadline(rel, p, 6);
+        // the busy-poll window: from shortly before the release to as long after it (then block again,
+        // so a missing input never holds the CPU for long)
+        let spin_len = (p / 8).min(1_500_000);
+        let spin_from = rel - spin_len;
         loop {
             pace.poll_finished();
             let (acm_done, ivp_done) = (pace.finished(2, k), pace.finished(3, k));
-            acm_s.clear_wakeups();
-            ivp_s.clear_wakeups();
+            let t_now = now_ns();
+            let spinning = spin && t_now >= spin_from && t_now < rel + spin_len;
+            if !spinning {
+                acm_s.clear_wakeups();
+                ivp_s.clear_wakeups();
+            }
             while let Some(m) = acm_s.recv()? {
                 acm_gaps.see(m.header.seq);
                 if m.header.epoch >= k {
@@ -825,10 +844,20 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError>
             if (acm_buf.contains_key(&k) || acm_done) && (ivp_buf.contains_key(&k) || ivp_done) {
                 break;
             }
-            let left = input_deadline - now_ns();
+            let now = now_ns();
+            let left = input_deadline - now;
             if left <= 0 {
                 break;
             }
+            if spinning {
+                std::hint::spin_loop();
+                continue;
+            }
+            let left = if spin && now < spin_from {
+                left.min(spin_from - now)
+            } else {
+                left
+            };
             let left = if pace.lockstep() {
                 // a restarted plant, avoidance or recorder is handed what it missed while the run waits
                 cmd_p.update_connections();
@@ -1107,6 +1136,24 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
             break;
         };
         let deadline = pace.input_deadline(rel, p, 9);
+        if !pace.lockstep() {
+            // warm up shortly before the release: a dry run of the cycle's path (receive, a step of a
+            // copy, the publisher), so the command finds caches and TLB warm (about 90 µs otherwise)
+            let warm_at = rel - 2 * (p / 8).min(1_500_000);
+            if now_ns() < warm_at && !sleep_until(bus, warm_at) {
+                break;
+            }
+            cmd_s.clear_wakeups();
+            while let Some(c) = cmd_s.recv()? {
+                gaps.see(c.header.seq);
+                if c.header.epoch >= k {
+                    buf.insert(c.header.epoch, c);
+                }
+            }
+            std::hint::black_box(plant.clone().step_missing(k));
+            out.connect();
+            tim.connect();
+        }
         loop {
             pace.poll_finished();
             let detect_done = pace.finished(0, k);

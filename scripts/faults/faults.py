@@ -2,7 +2,7 @@
 """Fault-injection cases for the multi-process testbed (`cmt run`).
 
 usage: faults.py CASE [--speed N] [--bin PATH] [--keep DIR]
-       faults.py --list
+       faults.py --list | --list-ci
 
 Each case runs a scenario with `cmt run` at an accelerated speed, injects one fault — from the scenario's
 [[fault]] timeline, or from outside with `cmt fault DIR …` / `cmt ground DIR …` / signals on the pids of
@@ -35,12 +35,19 @@ CASES = {
     'kill_plant':     ('timeline', 'kill plant', 40, dict(event=r'process plant .* died', within=1.0,
                         response='restarted from its last published state')),
     'kill_recorder':  ('timeline', 'kill recorder', 40, dict(event=r'recorder restarted: resumed from its checkpoint', within=2.0,
-                        max_gaps=0,
+                        recorder_loses_nothing=True,
                         response='restarted; resumes its files from its last checkpoint (every 8 rows), rewrites the rows since from the topics\' history: no row lost')),
     'stop_plant':     ('timeline', 'stop plant 1.0', 40, dict(event=r'process plant .* stopped', within=1.0,
                         response='reported; detection and the others keep running')),
     'stop_detect':    ('timeline', 'stop detect 0.5', 40, dict(event=r'process detect .* stopped', within=1.0,
                         response='reported; missed cycles are gap rows; no backlog on resume')),
+    'stop_acm':       ('timeline', 'stop acm 0.5', 40, dict(event=r'process acm .* stopped', within=1.0,
+                        response='reported; detection substitutes the missing ACM commands (rows flagged INPUT_SUBSTITUTED) until it continues')),
+    'stop_ivp':       ('timeline', 'stop ivp 0.5', 40, dict(event=r'process ivp .* stopped', within=1.0,
+                        response='reported; detection extrapolates the last vectors until it continues')),
+    'stop_recorder':  ('timeline', 'stop recorder 0.5', 40, dict(event=r'process recorder .* stopped', within=1.0,
+                        recorder_loses_nothing=True,
+                        response='reported; the others keep running; on SIGCONT the recorder catches up from its subscriber buffers: no row lost')),
     'stop_avoid':     ('timeline', 'stop avoid 0.5', 40, dict(event=r'avoidance result (missing|due in a skipped)', within=6.0,
                         response='late results discarded; detection fallback (escape or null rate)')),
     'overrun_avoid':  ('timeline', 'overrun avoid 150 2', 40, dict(event=r'finished .* after its deadline: discarded', within=6.0,
@@ -183,8 +190,16 @@ def run_case(name, speed, binary, keep=None):
         cyc = summary.get('cycles', {})
         if cyc.get('rows') != 5600:
             problems.append(f'{cyc.get("rows")} rows, expected one per cycle (5600)')
-        if 'max_gaps' in exp and cyc.get('gaps', 0) > exp['max_gaps']:
-            problems.append(f'{cyc.get("gaps")} gap rows, at most {exp["max_gaps"]} expected')
+        if exp.get('recorder_loses_nothing'):
+            # every gap row is a cycle detection reported skipped ("cycles a..b skipped"), none the
+            # recorder's own loss
+            skipped = 0
+            for e in events:
+                m = re.search(r'cycles (\d+)\.\.(\d+) skipped', e.get('message', ''))
+                if m:
+                    skipped += int(m.group(2)) - int(m.group(1))
+            if cyc.get('gaps', 0) != skipped:
+                problems.append(f'{cyc.get("gaps")} gap rows but {skipped} cycles skipped by detection')
         if 'misses' in exp:
             m = summary['deadline_misses']['detect'] + summary['deadline_misses']['avoid']
             if m > exp['misses']:
@@ -226,6 +241,9 @@ def main():
         return 2
     if a[0] == '--list':
         print('\n'.join(CASES))
+        return 0
+    if a[0] == '--list-ci':
+        print('\n'.join(CI))
         return 0
     speed = float(a[a.index('--speed') + 1]) if '--speed' in a else 20.0
     binary = a[a.index('--bin') + 1] if '--bin' in a else os.path.join(ROOT, 'target', 'release', 'cmt')

@@ -10,7 +10,7 @@ cases=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --speed) speed=$2; shift 2;;
-    --ci) cases=(kill_avoid_live kill_detect overrun_avoid corrupt_acm_nan ground_bad); shift;;
+    --ci) mapfile -t cases < <(python3 "$here/faults.py" --list-ci); shift;;
     *) cases+=("$1"); shift;;
   esac
 done

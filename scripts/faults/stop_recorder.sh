@@ -1,0 +1,3 @@
+#!/usr/bin/env bash
+# Fault case stop_recorder (see faults.py and docs/FAULTS.md).
+exec python3 "$(dirname "$0")/faults.py" stop_recorder "$@"
