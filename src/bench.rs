@@ -510,11 +510,24 @@ fn max_speed(work: &Path, scenario: &Path, quick: bool) -> Result<Value, String>
         ))
     };
     let mut probes = Vec::new();
+    // a speed counts as clean when one of its tries is (full mode: two tries): a stall of the virtual
+    // machine (both CPUs stopped for tens of ms, seen here) is not a property of the speed; every try is
+    // listed in `probes`
+    let tries = if quick { 1 } else { 2 };
+    let clean_in_tries = |speed: f64, probes: &mut Vec<Value>| -> Result<bool, String> {
+        for _ in 0..tries {
+            let (ok, v) = clean(speed)?;
+            probes.push(v);
+            if ok {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    };
     let (mut good, mut bad) = (0.0f64, f64::INFINITY);
     let mut s = 20.0;
     while s <= 1000.0 {
-        let (ok, v) = clean(s)?;
-        probes.push(v);
+        let ok = clean_in_tries(s, &mut probes)?;
         if ok {
             good = s;
             s *= 2.0;
@@ -525,9 +538,7 @@ fn max_speed(work: &Path, scenario: &Path, quick: bool) -> Result<Value, String>
     }
     if !quick && good > 0.0 && bad.is_finite() {
         let mid = ((good + bad) / 2.0).round();
-        let (ok, v) = clean(mid)?;
-        probes.push(v);
-        if ok {
+        if clean_in_tries(mid, &mut probes)? {
             good = mid;
         } else {
             bad = mid;
@@ -973,7 +984,11 @@ fn report(j: &Value) -> String {
         ),
         (
             "`cmt run` ≥ 20 × with no miss",
-            format!("{rx:.0} ×"),
+            if rx > 0.0 {
+                format!("{rx:.0} ×")
+            } else {
+                "< 20 × (no probed speed clean)".to_string()
+            },
             rx >= 20.0,
         ),
     ] {
@@ -1083,15 +1098,20 @@ fn report(j: &Value) -> String {
         j["sim"]["runs"],
         sx
     ));
-    s.push_str("`cmt run` speed probes (SCHED_FIFO, bench scenario):\n\n| speed | misses | late inputs | gaps |\n|---|---|---|---|\n");
+    s.push_str("`cmt run` speed probes (SCHED_FIFO, bench scenario; full mode tries a speed twice and counts it clean when one try is — a virtual-machine stall is not a property of the speed):\n\n| speed | misses | late inputs | gaps |\n|---|---|---|---|\n");
     for p in j["run"]["probes"].as_array().cloned().unwrap_or_default() {
         s.push_str(&format!(
             "| {} | {} | {} | {} |\n",
             p["speed"], p["misses"], p["inputs_late"], p["gaps"]
         ));
     }
+    let clean_speed = if rx > 0.0 {
+        format!("{rx} ×")
+    } else {
+        "none of the probed speeds (the first is 20 ×)".to_string()
+    };
     s.push_str(&format!(
-        "\nHighest clean speed: {rx} ×.\n\n## Memory (half-way through the fifo-idle run)\n\n| process | RSS KiB | peak RSS KiB |\n|---|---|---|\n"
+        "\nHighest clean speed: {clean_speed}.\n\n## Memory (half-way through the fifo-idle run)\n\n| process | RSS KiB | peak RSS KiB |\n|---|---|---|\n"
     ));
     let mem = &j["conditions"]["fifo-idle"]["memory"];
     if let Some(p) = mem["processes"].as_object() {
