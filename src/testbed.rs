@@ -329,10 +329,22 @@ impl Pace {
     }
 }
 
+/// How long before a release a task spins or busy-polls instead of sleeping: 1.5 ms, at most an eighth
+/// of the period.
+fn spin_window(period_ns: i64) -> i64 {
+    (period_ns / 8).min(1_500_000)
+}
+
+/// Online CPUs (at least 1).
+fn online_cpus() -> usize {
+    // SAFETY: sysconf is a plain query.
+    unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize
+}
+
 /// Sleep until shortly before `t_ns`, then spin to it: a timer wake-up on a virtual machine can be
-/// hundreds of µs late, a spin is not. The spin window is 1.5 ms, at most an eighth of the period.
+/// hundreds of µs late, a spin is not (the window is [`spin_window`]).
 fn release_precisely(bus: &Bus, t_ns: i64, period_ns: i64) -> bool {
-    let spin = (period_ns / 8).min(1_500_000);
+    let spin = spin_window(period_ns);
     if !sleep_until(bus, t_ns - spin) {
         return false;
     }
@@ -399,11 +411,10 @@ fn rt_setup(role: &str, o: RtOpts) -> Value {
         st.insert("mlockall".into(), json!(false));
     }
     if o.affinity {
-        // SAFETY: sysconf is a plain query.
-        let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1) as usize;
-        // the sources (ACM, IVP) on the last CPU; detection and the controller on the first, with
-        // avoidance and the recorder below them: detection busy-polls for ACM's command around the
-        // release (see `run_detect`), so it must not share a CPU with ACM
+        let n = online_cpus();
+        // detection and the controller on the last CPU; the sources (ACM, IVP), avoidance and the
+        // recorder on the first: detection busy-polls for ACM's command around the release (see
+        // `run_detect`), so it must not share a CPU with ACM
         let cpu = match role {
             "detect" | "plant" => n - 1,
             _ => 0,
@@ -589,8 +600,7 @@ fn service(name: &str, dir: &Path) -> Result<(), String> {
         "ivp" => run_ivp(&cfg, &sc, &bus),
         "detect" => {
             // busy-poll for the inputs around the release only on a CPU of its own (not ACM's)
-            // SAFETY: plain sysconf query.
-            let n = unsafe { libc::sysconf(libc::_SC_NPROCESSORS_ONLN) }.max(1);
+            let n = online_cpus();
             let spin = !cfg.lockstep && n > 1 && rt["cpu"].as_u64() == Some(n as u64 - 1);
             run_detect(&cfg, &sc, &bus, spin)
         }
@@ -684,8 +694,8 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     Ok(())
 }
 
-/// Detection. `spin`: in real time, busy-poll for ACM's command from shortly before the release (the
-/// window of [`release_precisely`]) instead of blocking: a vCPU woken from idle costs about 100 µs here,
+/// Detection. `spin`: in real time, busy-poll for ACM's command within [`spin_window`] either side of
+/// the release instead of blocking: a vCPU woken from idle costs about 100 µs here,
 /// a poll less than 1 µs (measured by `cmt bench`). Only on a CPU without ACM.
 fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
@@ -818,7 +828,7 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(
         let input_deadline = pace.input_deadline(rel, p, 6);
         // the busy-poll window: from shortly before the release to as long after it (then block again,
         // so a missing input never holds the CPU for long)
-        let spin_len = (p / 8).min(1_500_000);
+        let spin_len = spin_window(p);
         let spin_from = rel - spin_len;
         loop {
             pace.poll_finished();
@@ -1139,7 +1149,7 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
         if !pace.lockstep() {
             // warm up shortly before the release: a dry run of the cycle's path (receive, a step of a
             // copy, the publisher), so the command finds caches and TLB warm (about 90 µs otherwise)
-            let warm_at = rel - 2 * (p / 8).min(1_500_000);
+            let warm_at = rel - 2 * spin_window(p);
             if now_ns() < warm_at && !sleep_until(bus, warm_at) {
                 break;
             }
