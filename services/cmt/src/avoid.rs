@@ -203,6 +203,106 @@ impl Ctx {
         best
     }
 
+    /// Judge an acceleration by propagation ([design]): hold it over one avoidance cycle at 125 ms steps
+    /// and score what comes of it. The hard score is the least of the hard cones' distance beyond
+    /// `keep_margin` over the cycle and, at its end, the slack of the escape that would then be commanded
+    /// ([`Ctx::escape_plan`]) beyond `keep_margin`, rad. The timed score is the least, over the timed
+    /// cones, of the time left in their accumulators during the cycle and, at its end, the time left
+    /// after leaving (or not entering) them by the escape of [`exit_time`] and `timed_margin_s`, s.
+    pub fn judge(&self, start: &PathState, a: &Vec3) -> Judged {
+        let mut s = *start;
+        let mut hard = f64::INFINITY;
+        let mut timed = f64::INFINITY;
+        for _ in 0..AVOID_PERIOD_CYCLES {
+            s = self.step(&s, a);
+            for c in &self.active {
+                if c.timed {
+                    timed = timed.min(c.max_time - s.tacc[c.idx]);
+                } else {
+                    let d = c.geo.theta(&s.r, s.tau) - c.geo.half_angle - self.p.keep_margin;
+                    hard = hard.min(d);
+                }
+            }
+        }
+        let (_, slack) = self.escape_plan(&s, &[]);
+        hard = hard.min(slack - self.p.keep_margin);
+        for c in self.active.iter().filter(|c| c.timed) {
+            let e = c.geo.eval(&s.r, &s.w, s.tau);
+            let spare = c.max_time - s.tacc[c.idx] - self.p.timed_margin_s;
+            timed = timed.min(spare - self.exit_time(c, &e));
+        }
+        Judged { hard, timed }
+    }
+
+    /// The escape, chosen by propagation ([design]): the joint escape of [`Ctx::escape_plan`] unless
+    /// [`Ctx::judge`] finds it short of a margin; then the best of a wider set of accelerations on the
+    /// ellipsoid — that escape, the brake against the rate, each near constraint's escape axis (timed
+    /// cones included), the pairwise sums of the [`ESCAPE_PAIRS`] nearest axes, each axis with the
+    /// brake, the push along the rate (through a timed cone rather than back), coasting, and the caller's
+    /// `tried` candidates (at most 3 + 2·10 + 6 + 5 = 34) — ranked by [`Judged::rank`]: hard cones first,
+    /// timed cones next, then the hard margin.
+    fn escape_search(&self, s: &PathState, extra: &[usize], tried: &[Vec3]) -> Vec3 {
+        let base = escape_accel(self, s, extra);
+        let j0 = self.judge(s, &base);
+        if j0.feasible() {
+            return base;
+        }
+        // the near constraints' escape axes, nearest edge first
+        let mut near: HVec<(f64, Vec3), MAX_CONSTRAINTS> = HVec::new();
+        for (j, c) in self.active.iter().enumerate() {
+            let e = c.geo.eval(&s.r, &s.w, s.tau);
+            let d = e.theta - c.geo.half_angle;
+            if extra.contains(&j) || d < near_distance(self, &e, &s.w) {
+                let _ = near.push((d, e.lambda));
+            }
+        }
+        near.sort_unstable_by(|x, y| x.0.total_cmp(&y.0));
+        let axes: HVec<Vec3, MAX_CONSTRAINTS> = near.iter().map(|n| n.1).collect();
+        let on = |d: Vec3| -> Option<Vec3> {
+            let n = d.norm();
+            (n > 1e-9).then(|| {
+                let u = d / n;
+                u * self.accel.max_along(&u)
+            })
+        };
+        let brake = if s.w.norm() > 1e-12 {
+            -s.w.normalize()
+        } else {
+            Vec3::zeros()
+        };
+        let mut cands: HVec<Vec3, 48> = HVec::new();
+        let _ = cands.push(Vec3::zeros());
+        for d in [brake, -brake] {
+            if let Some(a) = on(d) {
+                let _ = cands.push(a);
+            }
+        }
+        for (i, l) in axes.iter().enumerate() {
+            for d in [*l, l + brake] {
+                if let Some(a) = on(d) {
+                    let _ = cands.push(a);
+                }
+            }
+            // pairs among the nearest few only (bounds the work at 10 near constraints)
+            for m in axes.iter().take(ESCAPE_PAIRS).skip(i + 1) {
+                if let Some(a) = on(l + m) {
+                    let _ = cands.push(a);
+                }
+            }
+        }
+        for a in tried {
+            let _ = cands.push(*a);
+        }
+        let mut best = (base, j0);
+        for a in &cands {
+            let j = self.judge(s, a);
+            if j.rank() > best.1.rank() {
+                best = (*a, j);
+            }
+        }
+        best.0
+    }
+
     fn exit_time(&self, c: &Active, e: &Eval) -> f64 {
         exit_time(
             e.theta,
@@ -262,6 +362,27 @@ impl Ctx {
             return Err(j);
         }
         Ok(s)
+    }
+}
+
+/// How many of the nearest constraints' escape axes are also tried in pairs by [`Ctx::escape_search`].
+pub const ESCAPE_PAIRS: usize = 4;
+
+/// What [`Ctx::judge`] found of a candidate: the hard score (rad) and the timed score (s); each is
+/// met when it is not negative.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Judged {
+    pub hard: f64,
+    pub timed: f64,
+}
+
+impl Judged {
+    pub fn feasible(&self) -> bool {
+        self.hard >= 0.0 && self.timed >= 0.0
+    }
+    /// Ordering key, larger is better: the hard shortfall, then the timed shortfall, then the hard score.
+    fn rank(&self) -> (f64, f64, f64) {
+        (self.hard.min(0.0), self.timed.min(0.0), self.hard)
     }
 }
 
@@ -548,6 +669,8 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
         // Circulate: follow the flow field at decreasing speeds, then a pure brake
         let speed = w_p.norm().max(1e-6);
         let mut last_fail = None;
+        let mut tried: HVec<Vec3, 5> = HVec::new();
+        let _ = tried.push(a_clear);
         for f in [1.0, 0.5, 0.25, 0.0] {
             let w_c = flow_rate(&ctx, &start, &goal, speed * f, f > 0.0);
             let a = accel_command(&w_c, &start.w, dt, &ctx.accel);
@@ -555,11 +678,13 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
                 Ok(_) => return Some((mk(Mode::Circulate, a), ctx, start)),
                 Err(j) => last_fail = Some(j),
             }
+            let _ = tried.push(a);
         }
-        let a = escape_accel(&ctx, &start, &last_fail.into_iter().collect::<HVec<_, 1>>());
+        let which: HVec<usize, 1> = last_fail.into_iter().collect();
+        let a = ctx.escape_search(&start, &which, &tried);
         return Some((mk(Mode::Escape, a), ctx, start));
     }
-    let a = escape_accel(&ctx, &start, &imminent);
+    let a = ctx.escape_search(&start, &imminent, &[]);
     Some((mk(Mode::Escape, a), ctx, start))
 }
 

@@ -736,12 +736,14 @@ fn p1_to_p4_single_cone() {
     properties_1_to_4("single cone", Class::Single, 700, 0.2);
 }
 
-// The full generators below fail in about 0.2–1 % of cases (so in most runs of a few hundred cases):
-// always with two or more constraints active at once whose escapes conflict. See the `known_failure_*`
-// replays at the end of the file for one reproduction of each mechanism.
+// The full generators below are surveyed (`survey`, 1000 deterministic seeds each) with the escape
+// judged by propagation: hard 0, onebody 0, const 0, rotating 2, timed 7 failures (before it: 2, 2, 2,
+// 3, 10). The remaining failures have two or more constraints active at once whose escapes conflict;
+// hard-cone entries among them are below 0.02 mrad. The hard and rotating generators pass on the fixed
+// seed and run; the others are ignored until their fixed-seed sets pass. See the `known_failure_*`
+// replays at the end of the file for one reproduction of each open mechanism.
 
 #[test]
-#[ignore = "known failures: joint escape between several hard cones (known_failure_joint_escape_*)"]
 fn p1_to_p4_hard_cones() {
     properties_1_to_4("hard cones", Class::Hard, 500, 0.2);
 }
@@ -760,7 +762,6 @@ fn p1_to_p4_timed_and_hard_cones() {
 }
 
 #[test]
-#[ignore = "known failures: as p1_to_p4_hard_cones and p1_to_p4_timed_and_hard_cones"]
 fn p1_to_p4_rotating_celestial_vectors() {
     properties_1_to_4("rotating celestial vectors", Class::Rotating, 400, 0.2);
 }
@@ -1021,60 +1022,60 @@ fn known_failure_single_cone_coast_after_engagement() {
     replay(10_565_241_569_471_706_449, Class::Single, None).unwrap();
 }
 
-/// Open: two closing hard cones on different body vectors (K0 on B1, K2 on B2, RCS, ACM at a constant
-/// rate beyond the limits). The joint escape alternates between the weighted-λ direction and the brake
-/// from one cycle to the next, each judged alone; the predicted slack turns negative and K2 is entered
-/// by 0.09 mrad at t ≈ 192 s.
+/// Was a known failure: two closing hard cones on different body vectors (K0 on B1, K2 on B2, RCS, ACM
+/// at a constant rate beyond the limits). The joint escape alternated between the weighted-λ direction
+/// and the brake from one cycle to the next, each judged alone by the static slack, and K2 was entered
+/// by 0.09 mrad at t ≈ 192 s. Fixed by judging the escape by propagation (`Ctx::escape_search`).
 #[test]
-#[ignore = "open: joint escape alternates between candidates (hard cone entered by 0.09 mrad)"]
-fn known_failure_joint_escape_two_bodies() {
+fn regression_joint_escape_two_bodies() {
     replay(2_391_376_802_751_831_239, Class::ConstRate, None).unwrap();
 }
 
-/// Open: RWA, K0 (rotating, B1) closing 150 mrad away with a 130 mrad stopping distance, K1 (B0) 15 mrad
-/// away. Judged with α_min, K0 is just outside the "near" set, so the escape planned for K1 leaves K0
-/// (which gets only 1.8e-5 rad/s² along its λ) unable to stop; the escape then alternates between K0 and
-/// K1 and K1 is entered by 0.8 mrad at t ≈ 210 s.
+/// Was a known failure: RWA, K0 (rotating, B1) closing 150 mrad away with a 130 mrad stopping distance,
+/// K1 (B0) 15 mrad away. Judged with α_min, K0 is just outside the "near" set, so the escape planned for
+/// K1 left K0 unable to stop; the escape alternated between K0 and K1 and K1 was entered by 0.8 mrad at
+/// t ≈ 210 s. Fixed by judging the escape by propagation, which sees every hard cone.
 #[test]
-#[ignore = "open: near-cone filter judged with α_min, not the escape's own deceleration (0.8 mrad entry)"]
-fn known_failure_joint_escape_near_filter() {
+fn regression_joint_escape_near_filter() {
     replay(8_166_725_934_087_849_616, Class::Rotating, None).unwrap();
 }
 
 /// Open: one body vector, overlapping hard cones K0 and K3 (axes 19.6° apart). Circulating around K0 runs
 /// into K3 at 5 mrad/s; the weighted escape (dominated by the nearer, receding K0) does not decelerate
-/// K3, the brake is chosen and K3 is entered by 5.8 mrad at t ≈ 257 s.
+/// K3. With the static choice K3 was entered by 5.8 mrad at t ≈ 257 s; with the escape judged by
+/// propagation by 0.006 mrad at t ≈ 255.7 s (the end-of-cycle slack is still the static model's).
 #[test]
-#[ignore = "open: joint escape weights a receding cone (hard cone entered by 5.8 mrad)"]
+#[ignore = "open: joint escape between overlapping hard cones (hard cone entered by 0.006 mrad)"]
 fn known_failure_joint_escape_one_body() {
     replay(16_117_821_556_387_767_914, Class::OneBody, None).unwrap();
 }
 
 /// Open: timed cone K0 (T = 53.6 s) overlapping hard cone K1 on the same body vector. Circulation around
 /// K1 enters K0 (allowed: the 1-D exit estimate says it can leave in time), but the exit along K0's λ is
-/// blocked by K1; the two escape axes cancel and the body vector stays 150 mrad inside K0 until the
-/// accumulator passes T (t ≈ 374 s) and beyond.
+/// blocked by K1; the two escape axes cancel and the body vector stayed 150 mrad inside K0 until the
+/// accumulator passed T (t ≈ 374 s) and beyond. With the escape judged by propagation it leaves, 0.15 s
+/// over T.
 #[test]
-#[ignore = "open: timed cone exit blocked by a hard cone (accumulator exceeds T)"]
+#[ignore = "open: timed cone exit blocked by a hard cone (accumulator exceeds T by 0.15 s)"]
 fn known_failure_timed_exit_blocked_by_hard_cone() {
     replay(411_152_585_866_524_752, Class::Timed, Some(&[0, 1])).unwrap();
 }
 
 /// Open: ACM's own path runs through timed cone K1 (legal: it leaves in time) and then towards hard cone
 /// K0 on another body vector; avoidance engages with 12 s of K1's budget left. The escape weights K1
-/// (inside: weight 1/(1e-4)²) over K0, decelerates K0 at half the available rate, overruns K1 by 1 s and
-/// enters K0 by 6.8 mrad.
+/// (inside: weight 1/(1e-4)²) over K0, decelerated K0 at half the available rate, overran K1 by 1 s and
+/// entered K0 by 6.8 mrad. With the escape judged by propagation K0 is kept and K1 is 0.23 s over T.
 #[test]
-#[ignore = "open: timed-cone escape outweighs a hard cone (K1 over T, K0 entered by 6.8 mrad)"]
+#[ignore = "open: timed cone left 0.23 s late while a hard cone is kept"]
 fn known_failure_timed_escape_outweighs_hard_cone() {
     replay(10_408_119_293_490_842_586, Class::Timed, None).unwrap();
 }
 
-/// Open: three timed cones on one body vector, RWA; K0 and K1 overlap. Leaving K0 in time puts the body
-/// vector into K1, whose 41.7 s are then exceeded by 10 s (t ≈ 235 s).
+/// Was a known failure: three timed cones on one body vector, RWA; K0 and K1 overlap. Leaving K0 in time
+/// put the body vector into K1, whose 41.7 s were then exceeded by 10 s (t ≈ 235 s): the escape was
+/// chosen for the hard cones only. Fixed by judging the escape by propagation with a timed score.
 #[test]
-#[ignore = "open: overlapping timed cones (accumulator exceeds T by 10 s)"]
-fn known_failure_timed_overlapping_timed_cones() {
+fn regression_timed_overlapping_timed_cones() {
     replay(8_687_488_840_393_993_025, Class::Timed, None).unwrap();
 }
 

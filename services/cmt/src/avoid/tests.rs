@@ -444,3 +444,177 @@ fn goal_iteration_overlapping_cones_takes_the_long_way_not_back_into_the_first()
         "test geometry: the short way must re-enter cone 1"
     );
 }
+
+// ---------------------------------------------------------------------------------------------------
+// escape judged by propagation ([design], `Ctx::judge`, `Ctx::escape_search`)
+
+/// RCS ellipsoids of SPEC §3.3, rad/s and rad/s².
+fn rcs() -> (Ellipsoid, Ellipsoid) {
+    let d = std::f64::consts::PI / 180.0;
+    (
+        Ellipsoid::new([0.75 * d, 0.75 * d, 1.0 * d]),
+        Ellipsoid::new([0.02 * d, 0.02 * d, 0.04 * d]),
+    )
+}
+
+fn ctx_of(cones: &[(Geo, f64)]) -> Ctx {
+    let (rate, accel) = rcs();
+    let mut active = HVec::new();
+    for (i, (g, t)) in cones.iter().enumerate() {
+        let _ = active.push(Active {
+            idx: i,
+            geo: *g,
+            timed: *t > 0.0,
+            max_time: *t,
+            decay: 1.0,
+            acm_imminent: false,
+            orientation: 0,
+        });
+    }
+    Ctx {
+        active,
+        alpha_min: accel.min_axis(),
+        rate,
+        accel,
+        p: CmtParams::default(),
+    }
+}
+
+fn at_rest(r: Rot, w: Vec3) -> PathState {
+    PathState {
+        r,
+        w,
+        tau: 0.0,
+        tacc: [0.0; MAX_CONSTRAINTS],
+    }
+}
+
+/// A body vector `d` rad outside a cone of half-angle `half` about inertial z, closing at `closing`
+/// rad/s along the escape axis (identity attitude).
+fn closing_case(half: f64, d: f64, closing: f64) -> (Geo, PathState, Vec3) {
+    let th = half + d;
+    let b = Vec3::new(th.sin(), 0.0, th.cos());
+    let g = geo(Vec3::z(), b, half);
+    let e = g.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
+    // closing rate (ν − ω)·λ: a rate along −λ closes
+    let s = at_rest(Rot::identity(), -e.lambda * closing);
+    (g, s, e.lambda)
+}
+
+#[test]
+fn judge_scores_coasting_into_a_hard_cone_short_and_braking_met() {
+    // 20 mrad out, closing at 0.6 °/s: coasting crosses the edge within the cycle
+    let (g, s, lambda) = closing_case(0.5, 0.02, 0.6 * std::f64::consts::PI / 180.0);
+    let ctx = ctx_of(&[(g, 0.0)]);
+    let coast = ctx.judge(&s, &Vec3::zeros());
+    assert!(coast.hard < 0.0, "{coast:?}");
+    assert_eq!(coast.timed, f64::INFINITY);
+    // the hard score is no better than the last sample's distance beyond keep_margin
+    let mut p = s;
+    for _ in 0..AVOID_PERIOD_CYCLES {
+        p = ctx.step(&p, &Vec3::zeros());
+    }
+    let last = g.theta(&p.r, p.tau) - 0.5 - ctx.p.keep_margin;
+    assert!(coast.hard <= last + 1e-15, "{} > {last}", coast.hard);
+    // far out (0.3 rad), the full escape along λ keeps the cone: met
+    let (g, s, lambda2) = closing_case(0.5, 0.3, 0.6 * std::f64::consts::PI / 180.0);
+    let ctx = ctx_of(&[(g, 0.0)]);
+    let a = lambda2 * ctx.accel.max_along(&lambda2);
+    let j = ctx.judge(&s, &a);
+    assert!(j.feasible(), "{j:?}");
+    // and it ranks above coasting toward the cone
+    assert!(j.rank() > ctx.judge(&s, &Vec3::zeros()).rank());
+    let _ = lambda;
+}
+
+#[test]
+fn judge_timed_score_counts_the_accumulator_and_the_exit() {
+    // inside a timed cone (30 mrad in, at rest), 0.5 s of a 40 s budget left: coasting stays in and
+    // overruns during the cycle (2 s); a cone with the whole budget left is met
+    let half: f64 = 0.4;
+    let th = half - 0.03;
+    let b = Vec3::new(th.sin(), 0.0, th.cos());
+    let g = geo(Vec3::z(), b, half);
+    let ctx = ctx_of(&[(g, 40.0)]);
+    let mut s = at_rest(Rot::identity(), Vec3::zeros());
+    s.tacc[0] = 39.5;
+    let j = ctx.judge(&s, &Vec3::zeros());
+    assert!(j.timed < 0.0, "{j:?}");
+    assert_eq!(j.hard, f64::INFINITY);
+    // 1.5 s over at the end of the cycle, less the timed margin and the time it still takes to leave
+    assert!(j.timed <= 40.0 - 41.5 - ctx.p.timed_margin_s - 1.0, "{j:?}");
+    s.tacc[0] = 0.0;
+    let j = ctx.judge(&s, &Vec3::zeros());
+    assert!(j.feasible(), "{j:?}");
+}
+
+#[test]
+fn escape_search_leaves_a_timed_cone_the_static_escape_ignores() {
+    // b 5 mrad outside a hard cone about z, receding from it at 0.2 °/s toward a timed cone 20 mrad
+    // ahead (same plane) whose budget has 2 s left after this cycle's decay: the static joint escape,
+    // weighted 16:1 to the nearer hard cone, pushes along its λ and into the timed cone; braking stops
+    // short of it (18 mrad)
+    let d2r = std::f64::consts::PI / 180.0;
+    let (hard, s, _) = closing_case(0.5, 0.005, -0.2 * d2r);
+    let th: f64 = 0.505 + 0.3 + 0.02;
+    let timed = geo(Vec3::new(th.sin(), 0.0, th.cos()), hard.b, 0.3);
+    assert!((timed.theta(&Rot::identity(), 0.0) - 0.32).abs() < 1e-12);
+    let ctx = ctx_of(&[(hard, 0.0), (timed, 40.0)]);
+    let mut s = s;
+    s.tacc[1] = 39.0;
+    let base = ctx.judge(&s, &escape_accel(&ctx, &s, &[1]));
+    assert!(
+        base.timed < 0.0,
+        "the static escape already keeps the timed cone: {base:?}"
+    );
+    let chosen = ctx.escape_search(&s, &[1], &[]);
+    let j = ctx.judge(&s, &chosen);
+    assert!(j.feasible(), "{j:?}");
+    assert!(ctx.accel.norm(&chosen) <= 1.0 + 1e-9);
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
+
+    /// Over random geometry (1–4 cones, hard or timed, on one or two body vectors) and random states:
+    /// the search's choice lies in the acceleration ellipsoid, is the static joint escape whenever that
+    /// one meets both scores, and otherwise ranks no lower than it.
+    #[test]
+    fn escape_search_never_ranks_below_the_static_escape(
+        n in 1usize..5,
+        seeds in prop::collection::vec((vec3_in(1.0), 0.1f64..0.8, 0.0f64..1.0, 0usize..2), 4),
+        bodies in prop::collection::vec(vec3_in(1.0), 2),
+        q in prop::array::uniform4(-1.0f64..1.0),
+        w in vec3_in(0.012),
+        tacc in 0.0f64..60.0,
+    ) {
+        prop_assume!(bodies.iter().all(|b| b.norm() > 0.1));
+        prop_assume!(seeds.iter().all(|s| s.0.norm() > 0.1));
+        prop_assume!(q.iter().map(|x| x * x).sum::<f64>() > 0.01);
+        let cones: Vec<(Geo, f64)> = seeds[..n]
+            .iter()
+            .map(|(c, half, t, bi)| {
+                let timed = if *t > 0.6 { 20.0 + 60.0 * t } else { 0.0 };
+                (geo(c.normalize(), bodies[*bi].normalize(), *half), timed)
+            })
+            .collect();
+        let ctx = ctx_of(&cones);
+        let mut s = at_rest(rot(&q), ctx.rate.limit(&w));
+        for (i, (_, t)) in cones.iter().enumerate() {
+            if *t > 0.0 {
+                s.tacc[i] = tacc.min(*t);
+            }
+        }
+        let extra: Vec<usize> = (0..n).filter(|&i| cones[i].1 > 0.0).take(1).collect();
+        let base = escape_accel(&ctx, &s, &extra);
+        let jb = ctx.judge(&s, &base);
+        let chosen = ctx.escape_search(&s, &extra, &[]);
+        let jc = ctx.judge(&s, &chosen);
+        prop_assert!(ctx.accel.norm(&chosen) <= 1.0 + 1e-9, "{:?}", chosen);
+        if jb.feasible() {
+            prop_assert_eq!(chosen, base);
+        } else {
+            prop_assert!(jc.rank() >= jb.rank(), "{:?} below {:?}", jc, jb);
+        }
+    }
+}
