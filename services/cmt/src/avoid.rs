@@ -146,7 +146,7 @@ impl Ctx {
             return true;
         }
         let e = c.geo.eval(&s.r, &s.w, s.tau);
-        let t_out = self.exit_time(c, &e);
+        let t_out = self.exit_time(c, &e, s);
         t_out == 0.0 || t_out <= spare - self.p.timed_margin_s
     }
 
@@ -229,7 +229,7 @@ impl Ctx {
         for c in self.active.iter().filter(|c| c.timed) {
             let e = c.geo.eval(&s.r, &s.w, s.tau);
             let spare = c.max_time - s.tacc[c.idx] - self.p.timed_margin_s;
-            timed = timed.min(spare - self.exit_time(c, &e));
+            timed = timed.min(spare - self.exit_time(c, &e, &s));
         }
         Judged { hard, timed }
     }
@@ -238,9 +238,10 @@ impl Ctx {
     /// [`Ctx::judge`] finds it short of a margin; then the best of a wider set of accelerations on the
     /// ellipsoid — that escape, the brake against the rate, each near constraint's escape axis (timed
     /// cones included), the pairwise sums of the [`ESCAPE_PAIRS`] nearest axes, each axis with the
-    /// brake, the push along the rate (through a timed cone rather than back), coasting, and the caller's
-    /// `tried` candidates (at most 3 + 2·10 + 6 + 5 = 34) — ranked by [`Judged::rank`]: hard cones first,
-    /// timed cones next, then the hard margin.
+    /// brake, the push along the rate (through a timed cone rather than back), coasting, sliding along
+    /// the nearest edges (each one's circulation vector, alone and with another near escape axis), and
+    /// the caller's `tried` candidates (at most 3 + 2·10 + 6 + 32 + 5 = 66) — ranked by
+    /// [`Judged::rank`]: hard cones first, timed cones next, then the hard margin.
     fn escape_search(&self, s: &PathState, extra: &[usize], tried: &[Vec3]) -> Vec3 {
         let base = escape_accel(self, s, extra);
         let j0 = self.judge(s, &base);
@@ -248,12 +249,12 @@ impl Ctx {
             return base;
         }
         // the near constraints' escape axes, nearest edge first
-        let mut near: HVec<(f64, Vec3), MAX_CONSTRAINTS> = HVec::new();
+        let mut near: HVec<(f64, Vec3, Vec3), MAX_CONSTRAINTS> = HVec::new();
         for (j, c) in self.active.iter().enumerate() {
             let e = c.geo.eval(&s.r, &s.w, s.tau);
             let d = e.theta - c.geo.half_angle;
             if extra.contains(&j) || d < near_distance(self, &e, &s.w) {
-                let _ = near.push((d, e.lambda));
+                let _ = near.push((d, e.lambda, e.circulation(&c.geo.b)));
             }
         }
         near.sort_unstable_by(|x, y| x.0.total_cmp(&y.0));
@@ -270,7 +271,7 @@ impl Ctx {
         } else {
             Vec3::zeros()
         };
-        let mut cands: HVec<Vec3, 48> = HVec::new();
+        let mut cands: HVec<Vec3, 80> = HVec::new();
         let _ = cands.push(Vec3::zeros());
         for d in [brake, -brake] {
             if let Some(a) = on(d) {
@@ -290,6 +291,22 @@ impl Ctx {
                 }
             }
         }
+        // sliding along the nearest edges: each one's circulation, alone and with another's escape axis
+        for (i, n) in near.iter().take(ESCAPE_PAIRS).enumerate() {
+            for sign in [1.0, -1.0] {
+                let slide = n.2 * sign;
+                if let Some(a) = on(slide) {
+                    let _ = cands.push(a);
+                }
+                for (k, m) in near.iter().take(ESCAPE_PAIRS).enumerate() {
+                    if k != i {
+                        if let Some(a) = on(m.1 + slide) {
+                            let _ = cands.push(a);
+                        }
+                    }
+                }
+            }
+        }
         for a in tried {
             let _ = cands.push(*a);
         }
@@ -303,14 +320,39 @@ impl Ctx {
         best.0
     }
 
-    fn exit_time(&self, c: &Active, e: &Eval) -> f64 {
-        exit_time(
+    /// The time a timed cone's body vector would still spend inside it (SPEC §4.2 estimate) at state
+    /// `s`, with the exit deceleration reduced for near hard cones the exit would push toward
+    /// ([design]): the part of the exit direction λ that closes on a near hard cone (negative along its
+    /// escape axis) is projected out, and only what is left along λ is counted, once the body vector is
+    /// inside. An exit blocked that way (less than [`EXIT_BLOCKED`] left) takes forever.
+    fn exit_time(&self, c: &Active, e: &Eval, s: &PathState) -> f64 {
+        let mut d = e.lambda;
+        // only once inside: outside, the deceleration that keeps the body vector out brakes a motion
+        // away from whatever lies behind it
+        let inside = e.theta < c.geo.half_angle;
+        for h in self.active.iter().filter(|h| inside && !h.timed) {
+            let eh = h.geo.eval(&s.r, &s.w, s.tau);
+            if eh.theta - h.geo.half_angle > near_distance(self, &eh, &s.w) {
+                continue;
+            }
+            let k = d.dot(&eh.lambda);
+            if k < 0.0 {
+                d -= eh.lambda * k;
+            }
+        }
+        let along = d.dot(&e.lambda);
+        let t = exit_time(
             e.theta,
             e.closing,
             c.geo.half_angle,
-            e.effective_decel(self.alpha_min),
+            e.effective_decel(self.alpha_min * along.max(EXIT_BLOCKED)),
             e.exit_rate(&self.rate),
-        )
+        );
+        if t > 0.0 && along < EXIT_BLOCKED {
+            f64::INFINITY
+        } else {
+            t
+        }
     }
 
     /// Constraints in imminent violation at a state (the escape test of SPEC §5.3): timed cones that could
@@ -364,6 +406,10 @@ impl Ctx {
         Ok(s)
     }
 }
+
+/// Below this fraction of the exit deceleration left by near hard cones, a timed cone's exit counts as
+/// blocked (see `Ctx::exit_time`).
+pub const EXIT_BLOCKED: f64 = 0.1;
 
 /// How many of the nearest constraints' escape axes are also tried in pairs by [`Ctx::escape_search`].
 pub const ESCAPE_PAIRS: usize = 4;

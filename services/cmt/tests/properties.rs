@@ -737,7 +737,7 @@ fn p1_to_p4_single_cone() {
 }
 
 // The full generators below are surveyed (`survey`, 1000 deterministic seeds each) with the escape
-// judged by propagation: hard 0, onebody 0, const 0, rotating 2, timed 7 failures (before it: 2, 2, 2,
+// judged by propagation: hard 0, onebody 0, const 0, rotating 2, timed 6 failures (before it: 2, 2, 2,
 // 3, 10). The remaining failures have two or more constraints active at once whose escapes conflict;
 // hard-cone entries among them are below 0.02 mrad. The hard and rotating generators pass on the fixed
 // seed and run; the others are ignored until their fixed-seed sets pass. See the `known_failure_*`
@@ -1043,9 +1043,9 @@ fn regression_joint_escape_near_filter() {
 /// Open: one body vector, overlapping hard cones K0 and K3 (axes 19.6° apart). Circulating around K0 runs
 /// into K3 at 5 mrad/s; the weighted escape (dominated by the nearer, receding K0) does not decelerate
 /// K3. With the static choice K3 was entered by 5.8 mrad at t ≈ 257 s; with the escape judged by
-/// propagation by 0.006 mrad at t ≈ 255.7 s (the end-of-cycle slack is still the static model's).
+/// propagation by 0.017 mrad at t ≈ 255.7 s (the end-of-cycle slack is still the static model's).
 #[test]
-#[ignore = "open: joint escape between overlapping hard cones (hard cone entered by 0.006 mrad)"]
+#[ignore = "open: joint escape between overlapping hard cones (hard cone entered by 0.017 mrad)"]
 fn known_failure_joint_escape_one_body() {
     replay(16_117_821_556_387_767_914, Class::OneBody, None).unwrap();
 }

@@ -618,3 +618,42 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn timed_exit_toward_a_near_hard_cone_is_blocked() {
+    // b 20 mrad inside a timed cone about z, at rest: its exit (about λ) moves b away from z; a hard cone
+    // placed on that side, 5 mrad beyond b's exit point, makes the exit close on it
+    let half: f64 = 0.3;
+    let th = half - 0.02;
+    let b = Vec3::new(th.sin(), 0.0, th.cos());
+    let timed = geo(Vec3::z(), b, half);
+    let s = at_rest(Rot::identity(), Vec3::zeros());
+    let e = timed.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
+    let alone = ctx_of(&[(timed, 60.0)]);
+    let t_free = alone.exit_time(&alone.active[0], &e, &s);
+    assert!(t_free.is_finite() && t_free > 0.0, "{t_free}");
+    // the free estimate is the SPEC §4.2 one
+    let plain = exit_time(
+        e.theta,
+        e.closing,
+        half,
+        e.effective_decel(alone.alpha_min),
+        e.exit_rate(&alone.rate),
+    );
+    assert_eq!(t_free, plain);
+    // hard cone beyond b in the exit direction, its edge 5 mrad from b
+    let c_h = Vec3::new((th + 0.005 + 0.2).sin(), 0.0, (th + 0.005 + 0.2).cos());
+    let hard = geo(c_h, b, 0.2);
+    let blocked = ctx_of(&[(timed, 60.0), (hard, 0.0)]);
+    let t = blocked.exit_time(&blocked.active[0], &e, &s);
+    assert_eq!(t, f64::INFINITY);
+    // the same hard cone on the far side (behind b) does not block
+    let c_b = Vec3::new(
+        (th - 0.005 - 0.2 - 2.0 * half).sin(),
+        0.0,
+        (th - 0.005 - 0.2 - 2.0 * half).cos(),
+    );
+    let behind = geo(c_b, b, 0.2);
+    let ok = ctx_of(&[(timed, 60.0), (behind, 0.0)]);
+    assert_eq!(ok.exit_time(&ok.active[0], &e, &s), t_free);
+}
