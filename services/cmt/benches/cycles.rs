@@ -31,7 +31,9 @@
 //!   of 41 runs per request); the pre-pass also prints the percentiles of the per-request cost.
 //! - `avoid_all_candidates/N` (N ≥ 1): a hand-built request in which no constraint is imminent at the
 //!   apply time yet every candidate (Clear, Circulate ×3, brake) is checked over all 16 steps and rejected
-//!   at the last one, so Escape is chosen: the most work one avoidance cycle does. The timed cone that
+//!   at the last one, so Escape is chosen (no candidate reaches the escape rollout, and the escape
+//!   search stops at the joint escape when it meets both scores; a cycle whose accepted candidates fail
+//!   only in the rollout, or whose escape search judges all its candidates, does more). The timed cone that
 //!   traps the candidates is last in the table, so every step of every check evaluates all N constraints.
 //!   Checked at start-up (the bench panics if the plan is not that).
 

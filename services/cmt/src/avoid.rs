@@ -403,13 +403,88 @@ impl Ctx {
         if let Some(&j) = self.imminent(&s).first() {
             return Err(j);
         }
+        if let Some(j) = self.escape_rollout(&s) {
+            return Err(j);
+        }
         Ok(s)
+    }
+
+    /// Verify by propagation that an escape started at `s` works ([design]): the joint escape of
+    /// [`Ctx::escape_plan`] (over the near hard cones and the timed cones the body vector is in) is
+    /// re-planned every avoidance cycle and held in between, stepped at [`ROLLOUT_DT`], until no hard
+    /// cone is closing within its near distance and no timed cone is occupied, for at most
+    /// [`ROLLOUT_HORIZON_S`]. Returns the index (in `active`) of the first constraint it fails: a hard
+    /// cone entered, or a timed cone whose accumulator passes its limit less `timed_margin_s`.
+    fn escape_rollout(&self, s: &PathState) -> Option<usize> {
+        let mut p = *s;
+        let mut t = 0.0;
+        let steps = (AVOID_PERIOD_S / ROLLOUT_DT).round() as usize;
+        while t < ROLLOUT_HORIZON_S {
+            let mut inside: HVec<usize, MAX_CONSTRAINTS> = HVec::new();
+            let mut busy = false;
+            for (j, c) in self.active.iter().enumerate() {
+                let e = c.geo.eval(&p.r, &p.w, p.tau);
+                let d = e.theta - c.geo.half_angle;
+                if c.timed {
+                    if d < 0.0 {
+                        let _ = inside.push(j);
+                        busy = true;
+                    }
+                } else if e.closing > 0.0 && d < near_distance(self, &e, &p.w) {
+                    busy = true;
+                }
+            }
+            if !busy {
+                return None;
+            }
+            let (a, _) = self.escape_plan(&p, &inside);
+            let a = if a.norm() > 0.0 {
+                a
+            } else {
+                self.accel.limit(&(-p.w / AVOID_PERIOD_S))
+            };
+            for _ in 0..steps {
+                let mut tacc = p.tacc;
+                for c in &self.active {
+                    if c.timed {
+                        let th = c.geo.theta(&p.r, p.tau);
+                        tacc[c.idx] =
+                            accumulate(tacc[c.idx], th < c.geo.half_angle, c.decay, ROLLOUT_DT);
+                    }
+                }
+                let (r, w, _, _) =
+                    step_limited(&p.r, &p.w, &a, ROLLOUT_DT, &self.rate, &self.accel);
+                p = PathState {
+                    r,
+                    w,
+                    tau: p.tau + ROLLOUT_DT,
+                    tacc,
+                };
+                for (j, c) in self.active.iter().enumerate() {
+                    let bad = if c.timed {
+                        p.tacc[c.idx] > c.max_time - self.p.timed_margin_s
+                    } else {
+                        c.geo.theta(&p.r, p.tau) < c.geo.half_angle
+                    };
+                    if bad {
+                        return Some(j);
+                    }
+                }
+            }
+            t += AVOID_PERIOD_S;
+        }
+        None
     }
 }
 
 /// Below this fraction of the exit deceleration left by near hard cones, a timed cone's exit counts as
 /// blocked (see `Ctx::exit_time`).
 pub const EXIT_BLOCKED: f64 = 0.1;
+
+/// Step of [`Ctx::escape_rollout`], s.
+pub const ROLLOUT_DT: f64 = 0.5;
+/// Longest escape [`Ctx::escape_rollout`] follows, s.
+pub const ROLLOUT_HORIZON_S: f64 = 60.0;
 
 /// How many of the nearest constraints' escape axes are also tried in pairs by [`Ctx::escape_search`].
 pub const ESCAPE_PAIRS: usize = 4;

@@ -26,13 +26,13 @@
 //!    comes near any cone is pure pass-through;
 //! 6. an extra DETECT or OFF constraint (a cone right on ACM's path) leaves every command bit-identical.
 //!
-//! Run by default: `p1_to_p4_single_cone` (one cone of any kind), `p4_pass_through_*_within_120_deg_*`,
-//! `p6_detect_and_off_never_change_the_output`, and the `regression_*` replays of two bugs these tests
-//! found and that are fixed. Ignored, with the reason: the full multi-constraint generators
-//! (`p1_to_p4_hard_cones`, `…_one_body_vector`, `…_timed_and_hard_cones`, `…_rotating_…`,
-//! `…_constant_rate_paths`) and the full pass-through test, which fail in roughly 0.2–1 % of their cases,
-//! and one `known_failure_*` replay per failure mechanism found (run them with `--ignored`). The
-//! `survey` tool measures a class's failure rate over deterministic seeds.
+//! Run by default: `p1_to_p4_single_cone` (one cone of any kind), the multi-constraint generators
+//! `p1_to_p4_hard_cones`, `…_one_body_vector`, `…_rotating_…` and `…_constant_rate_paths`,
+//! `p4_pass_through_*_within_120_deg_*`, `p6_detect_and_off_never_change_the_output`, and the
+//! `regression_*` replays of bugs these tests found and that are fixed. Ignored, with the reason:
+//! `p1_to_p4_timed_and_hard_cones` (0.4 % of its cases fail) and the full pass-through test, and one
+//! `known_failure_*` replay per open failure mechanism (run them with `--ignored`). The `survey` tool
+//! measures a class's failure rate over deterministic seeds.
 
 mod common;
 use cmt_acm::{Acm, Segment};
@@ -736,12 +736,13 @@ fn p1_to_p4_single_cone() {
     properties_1_to_4("single cone", Class::Single, 700, 0.2);
 }
 
-// The full generators below are surveyed (`survey`, 1000 deterministic seeds each) with the escape
-// judged by propagation: hard 0, onebody 0, const 0, rotating 2, timed 6 failures (before it: 2, 2, 2,
-// 3, 10). The remaining failures have two or more constraints active at once whose escapes conflict;
-// hard-cone entries among them are below 0.02 mrad. The hard and rotating generators pass on the fixed
-// seed and run; the others are ignored until their fixed-seed sets pass. See the `known_failure_*`
-// replays at the end of the file for one reproduction of each open mechanism.
+// The full generators below are surveyed (`survey`, 1000 deterministic seeds each). Failures per class
+// (hard, onebody, const, rotating, timed): static joint escape 2, 2, 2, 3, 10; escape judged by
+// propagation 0, 0, 0, 2, 7; plus the escape rollout that verifies every accepted candidate 0, 0, 0, 2, 4.
+// The remaining six are all timed accumulators passing T with two or more constraints active at once
+// whose escapes conflict (the check fires at T + 0.126 s; it saw 0.13–0.25 s over T). Every generator but the timed one
+// passes on the fixed seed and runs; see the `known_failure_*` replays at the end of the file for one
+// reproduction of each open mechanism.
 
 #[test]
 fn p1_to_p4_hard_cones() {
@@ -749,7 +750,6 @@ fn p1_to_p4_hard_cones() {
 }
 
 #[test]
-#[ignore = "known failures: several hard cones on one body vector (known_failure_joint_escape_one_body)"]
 fn p1_to_p4_hard_cones_one_body_vector() {
     properties_1_to_4("hard cones, one body vector", Class::OneBody, 500, 0.2);
 }
@@ -767,7 +767,6 @@ fn p1_to_p4_rotating_celestial_vectors() {
 }
 
 #[test]
-#[ignore = "known failures: as p1_to_p4_hard_cones and p1_to_p4_timed_and_hard_cones"]
 fn p1_to_p4_constant_rate_paths() {
     properties_1_to_4("constant-rate paths", Class::ConstRate, 300, 0.2);
 }
@@ -1040,13 +1039,13 @@ fn regression_joint_escape_near_filter() {
     replay(8_166_725_934_087_849_616, Class::Rotating, None).unwrap();
 }
 
-/// Open: one body vector, overlapping hard cones K0 and K3 (axes 19.6° apart). Circulating around K0 runs
-/// into K3 at 5 mrad/s; the weighted escape (dominated by the nearer, receding K0) does not decelerate
-/// K3. With the static choice K3 was entered by 5.8 mrad at t ≈ 257 s; with the escape judged by
-/// propagation by 0.017 mrad at t ≈ 255.7 s (the end-of-cycle slack is still the static model's).
+/// Was a known failure: one body vector, overlapping hard cones K0 and K3 (axes 19.6° apart).
+/// Circulating around K0 runs into K3 at 5 mrad/s; the weighted escape (dominated by the nearer,
+/// receding K0) does not decelerate K3. With the static choice K3 was entered by 5.8 mrad at t ≈ 257 s;
+/// with the escape judged by propagation by 0.017 mrad; fixed by verifying every accepted candidate's
+/// end state with a propagated escape (`Ctx::escape_rollout`).
 #[test]
-#[ignore = "open: joint escape between overlapping hard cones (hard cone entered by 0.017 mrad)"]
-fn known_failure_joint_escape_one_body() {
+fn regression_joint_escape_one_body() {
     replay(16_117_821_556_387_767_914, Class::OneBody, None).unwrap();
 }
 
