@@ -482,9 +482,9 @@ impl Ctx {
 pub const EXIT_BLOCKED: f64 = 0.1;
 
 /// Step of [`Ctx::escape_rollout`], s.
-pub const ROLLOUT_DT: f64 = 0.5;
+pub const ROLLOUT_DT: f64 = 1.0;
 /// Longest escape [`Ctx::escape_rollout`] follows, s.
-pub const ROLLOUT_HORIZON_S: f64 = 60.0;
+pub const ROLLOUT_HORIZON_S: f64 = 150.0;
 
 /// How many of the nearest constraints' escape axes are also tried in pairs by [`Ctx::escape_search`].
 pub const ESCAPE_PAIRS: usize = 4;

@@ -738,11 +738,11 @@ fn p1_to_p4_single_cone() {
 
 // The full generators below are surveyed (`survey`, 1000 deterministic seeds each). Failures per class
 // (hard, onebody, const, rotating, timed): static joint escape 2, 2, 2, 3, 10; escape judged by
-// propagation 0, 0, 0, 2, 7; plus the escape rollout that verifies every accepted candidate 0, 0, 0, 2, 4.
-// The remaining six are all timed accumulators passing T with two or more constraints active at once
-// whose escapes conflict (the check fires at T + 0.126 s; it saw 0.13–0.25 s over T). Every generator but the timed one
-// passes on the fixed seed and runs; see the `known_failure_*` replays at the end of the file for one
-// reproduction of each open mechanism.
+// propagation 0, 0, 0, 2, 7; plus the escape rollout that verifies every accepted candidate 0, 0, 0, 0, 4.
+// The remaining four are all timed accumulators passing T with two or more constraints active at once
+// whose escapes conflict (the check fires at T + 0.126 s; it saw 0.13–0.25 s over T). Every generator
+// but the timed one passes on the fixed seed and runs; see the `known_failure_*` replays at the end of
+// the file for one reproduction of each open mechanism.
 
 #[test]
 fn p1_to_p4_hard_cones() {
