@@ -481,10 +481,13 @@ fn testbed_run(
     })
 }
 
-/// Highest `--speed` with no miss, no late input and no gap: doubling from 20×, then one bisection step.
+/// Highest `--speed` with no deadline miss and no gap (`max_speed_no_miss`, the criterion):
+/// doubling from 20×, then one bisection step. Also the highest probed speed that was clean in the
+/// stricter sense of no late input either (`max_speed_clean`: no cycle started with ACM's or IVP's
+/// message still missing).
 fn max_speed(work: &Path, scenario: &Path, quick: bool) -> Result<Value, String> {
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
-    let clean = |speed: f64| -> Result<(bool, Value), String> {
+    let clean = |speed: f64| -> Result<(bool, bool, Value), String> {
         let dir = work.join(format!("speed-{speed}"));
         let _ = std::fs::remove_dir_all(&dir);
         let _ = Command::new(&exe)
@@ -499,12 +502,12 @@ fn max_speed(work: &Path, scenario: &Path, quick: bool) -> Result<Value, String>
             .map_err(|e| format!("speed {speed}: summary.json: {e}"))?;
         let misses = s["deadline_misses"]["detect"].as_u64().unwrap_or(1)
             + s["deadline_misses"]["avoid"].as_u64().unwrap_or(1);
-        let ok = misses == 0
-            && s["inputs_late"].as_u64() == Some(0)
-            && s["cycles"]["gaps"].as_u64() == Some(0);
+        let ok = misses == 0 && s["cycles"]["gaps"].as_u64() == Some(0);
+        let strict = ok && s["inputs_late"].as_u64() == Some(0);
         let _ = std::fs::remove_dir_all(&dir);
         Ok((
             ok,
+            strict,
             json!({"speed": speed, "misses": misses, "inputs_late": s["inputs_late"],
                    "gaps": s["cycles"]["gaps"]}),
         ))
@@ -514,15 +517,21 @@ fn max_speed(work: &Path, scenario: &Path, quick: bool) -> Result<Value, String>
     // machine (both CPUs stopped for tens of ms, seen here) is not a property of the speed; every try is
     // listed in `probes`
     let tries = if quick { 1 } else { 2 };
-    let clean_in_tries = |speed: f64, probes: &mut Vec<Value>| -> Result<bool, String> {
+    let mut strict_best = 0.0f64;
+    let mut clean_in_tries = |speed: f64, probes: &mut Vec<Value>| -> Result<bool, String> {
+        let mut any = false;
         for _ in 0..tries {
-            let (ok, v) = clean(speed)?;
+            let (ok, strict, v) = clean(speed)?;
             probes.push(v);
-            if ok {
-                return Ok(true);
+            if strict {
+                strict_best = strict_best.max(speed);
+            }
+            any |= ok;
+            if strict {
+                break;
             }
         }
-        Ok(false)
+        Ok(any)
     };
     let (mut good, mut bad) = (0.0f64, f64::INFINITY);
     let mut s = 20.0;
@@ -545,7 +554,8 @@ fn max_speed(work: &Path, scenario: &Path, quick: bool) -> Result<Value, String>
         }
     }
     Ok(
-        json!({"max_speed_no_miss": good, "first_failing_speed": if bad.is_finite() { json!(bad) } else { Value::Null },
+        json!({"max_speed_no_miss": good, "max_speed_clean": strict_best,
+              "first_failing_speed": if bad.is_finite() { json!(bad) } else { Value::Null },
               "probes": probes}),
     )
 }
@@ -987,7 +997,7 @@ fn report(j: &Value) -> String {
             if rx > 0.0 {
                 format!("{rx:.0} ×")
             } else {
-                "< 20 × (no probed speed clean)".to_string()
+                "< 20 × (no probed speed without a miss)".to_string()
             },
             rx >= 20.0,
         ),
@@ -1098,21 +1108,29 @@ fn report(j: &Value) -> String {
         j["sim"]["runs"],
         sx
     ));
-    s.push_str("`cmt run` speed probes (SCHED_FIFO, bench scenario; full mode tries a speed twice and counts it clean when one try is — a virtual-machine stall is not a property of the speed):\n\n| speed | misses | late inputs | gaps |\n|---|---|---|---|\n");
+    s.push_str("`cmt run` speed probes (SCHED_FIFO, bench scenario; full mode tries a speed twice and counts it good when one try is — a virtual-machine stall is not a property of the speed):\n\n| speed | misses | late inputs | gaps |\n|---|---|---|---|\n");
     for p in j["run"]["probes"].as_array().cloned().unwrap_or_default() {
         s.push_str(&format!(
             "| {} | {} | {} | {} |\n",
             p["speed"], p["misses"], p["inputs_late"], p["gaps"]
         ));
     }
-    let clean_speed = if rx > 0.0 {
-        format!("{rx} ×")
-    } else {
-        "none of the probed speeds (the first is 20 ×)".to_string()
+    let speed_text = |x: f64| {
+        if x > 0.0 {
+            format!("{x} ×")
+        } else {
+            "none of the probed speeds (the first is 20 ×)".to_string()
+        }
     };
+    let strict = j["run"]["max_speed_clean"].as_f64().unwrap_or(0.0);
     s.push_str(&format!(
-        "\nHighest clean speed: {clean_speed}.\n\n## Memory (half-way through the fifo-idle run)\n\n| process | RSS KiB | peak RSS KiB |\n|---|---|---|\n"
+        "\nHighest speed without a deadline miss or a gap: {}; without a late input either: {}.",
+        speed_text(rx),
+        speed_text(strict)
     ));
+    s.push_str(
+        "\n\n## Memory (half-way through the fifo-idle run)\n\n| process | RSS KiB | peak RSS KiB |\n|---|---|---|\n",
+    );
     let mem = &j["conditions"]["fifo-idle"]["memory"];
     if let Some(p) = mem["processes"].as_object() {
         for (n, v) in p {

@@ -66,6 +66,22 @@ fn quick_bench_writes_a_well_formed_report() {
     assert!(num(&j, "sim.speedup_x") > 1.0);
     let ms = num(&j, "run.max_speed_no_miss");
     assert!(ms == 0.0 || ms >= 20.0, "max speed {ms}");
+    // the stricter speed (no late input either) is one of the probed speeds no higher than it
+    let strict = num(&j, "run.max_speed_clean");
+    assert!(
+        strict <= ms,
+        "clean speed {strict} above the no-miss speed {ms}"
+    );
+    let probed: Vec<f64> = j["run"]["probes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| p["speed"].as_f64().unwrap())
+        .collect();
+    assert!(
+        strict == 0.0 || probed.contains(&strict),
+        "{strict} not probed"
+    );
     // the four conditions, with the scheduling actually in force and memory sampled
     for c in ["fifo-idle", "fifo-load", "other-idle", "other-load"] {
         let x = &j["conditions"][c];
