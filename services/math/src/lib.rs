@@ -393,8 +393,11 @@ mod tests {
         }
 
         /// At the rate limit, an acceleration that would push the rate out still turns it: the applied
-        /// acceleration keeps a positive share of the commanded one's component along the surface (an
-        /// escape at the rate limit must not be reduced to nothing).
+        /// acceleration keeps a positive share of the commanded one's component across the rate (an
+        /// escape at the rate limit must not be reduced to nothing). The end rate is pulled radially
+        /// back onto the surface, so the share is exact across the rate's direction; an earlier form of
+        /// this test measured it across the surface normal instead, which on an anisotropic ellipsoid is
+        /// not along the rate, and a random input (w ∥ a in the x–z plane) showed that claim false.
         #[test]
         fn limited_step_at_the_rate_limit_keeps_turning(
             w in prop::array::uniform3(-1.0f64..1.0),
@@ -406,14 +409,15 @@ mod tests {
             // on the surface (shaved inside)
             let w = w * (re.max_along(&w.normalize()) / w.norm());
             let a = ae.limit(&(v3(&a) * 7e-4));
-            // the surface normal at w, and a's tangential part
+            // the surface normal at w, and a's part across the rate
             let nrm = w.component_div(&re.s).component_div(&re.s).normalize();
-            let tang = a - nrm * a.dot(&nrm);
-            prop_assume!(a.dot(&nrm) > 0.0 && tang.norm() > 0.2 * a.norm());
+            let u = w.normalize();
+            let across = a - u * a.dot(&u);
+            prop_assume!(a.dot(&nrm) > 0.0 && across.norm() > 0.2 * a.norm());
             let (_, w2, a_eff, clipped) = step_limited(&Rot::identity(), &w, &a, 0.125, &re, &ae);
             prop_assert!(re.contains(&w2));
             if clipped {
-                prop_assert!(a_eff.dot(&tang) > 0.0, "a_eff {:?} tang {:?}", a_eff, tang);
+                prop_assert!(a_eff.dot(&across) > 0.0, "a_eff {:?} across {:?}", a_eff, across);
             }
         }
     }
