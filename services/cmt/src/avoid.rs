@@ -114,19 +114,23 @@ impl Ctx {
     /// One 125 ms step of the commanded path, with the timed accumulators (SPEC §4.2 rule applied to the
     /// CMT attitude at the start of the step, as detection does).
     pub fn step(&self, s: &PathState, a: &Vec3) -> PathState {
+        self.step_by(s, a, DETECT_PERIOD_S)
+    }
+
+    /// [`Ctx::step`] with a step of `dt` seconds (the escape rollout's coarser steps).
+    fn step_by(&self, s: &PathState, a: &Vec3, dt: f64) -> PathState {
         let mut tacc = s.tacc;
         for c in &self.active {
             if c.timed {
                 let th = c.geo.theta(&s.r, s.tau);
-                tacc[c.idx] =
-                    accumulate(tacc[c.idx], th < c.geo.half_angle, c.decay, DETECT_PERIOD_S);
+                tacc[c.idx] = accumulate(tacc[c.idx], th < c.geo.half_angle, c.decay, dt);
             }
         }
-        let (r, w, _, _) = step_limited(&s.r, &s.w, a, DETECT_PERIOD_S, &self.rate, &self.accel);
+        let (r, w, _, _) = step_limited(&s.r, &s.w, a, dt, &self.rate, &self.accel);
         PathState {
             r,
             w,
-            tau: s.tau + DETECT_PERIOD_S,
+            tau: s.tau + dt,
             tacc,
         }
     }
@@ -444,22 +448,7 @@ impl Ctx {
                 self.accel.limit(&(-p.w / AVOID_PERIOD_S))
             };
             for _ in 0..steps {
-                let mut tacc = p.tacc;
-                for c in &self.active {
-                    if c.timed {
-                        let th = c.geo.theta(&p.r, p.tau);
-                        tacc[c.idx] =
-                            accumulate(tacc[c.idx], th < c.geo.half_angle, c.decay, ROLLOUT_DT);
-                    }
-                }
-                let (r, w, _, _) =
-                    step_limited(&p.r, &p.w, &a, ROLLOUT_DT, &self.rate, &self.accel);
-                p = PathState {
-                    r,
-                    w,
-                    tau: p.tau + ROLLOUT_DT,
-                    tacc,
-                };
+                p = self.step_by(&p, &a, ROLLOUT_DT);
                 for (j, c) in self.active.iter().enumerate() {
                     let bad = if c.timed {
                         p.tacc[c.idx] > c.max_time - self.p.timed_margin_s
