@@ -489,11 +489,16 @@ fn at_rest(r: Rot, w: Vec3) -> PathState {
     }
 }
 
+/// The unit vector `th` rad from inertial z toward x (the plane of the escape-search test geometries).
+fn from_z(th: f64) -> Vec3 {
+    Vec3::new(th.sin(), 0.0, th.cos())
+}
+
 /// A body vector `d` rad outside a cone of half-angle `half` about inertial z, closing at `closing`
 /// rad/s along the escape axis (identity attitude).
 fn closing_case(half: f64, d: f64, closing: f64) -> (Geo, PathState, Vec3) {
     let th = half + d;
-    let b = Vec3::new(th.sin(), 0.0, th.cos());
+    let b = from_z(th);
     let g = geo(Vec3::z(), b, half);
     let e = g.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
     // closing rate (ν − ω)·λ: a rate along −λ closes
@@ -504,7 +509,7 @@ fn closing_case(half: f64, d: f64, closing: f64) -> (Geo, PathState, Vec3) {
 #[test]
 fn judge_scores_coasting_into_a_hard_cone_short_and_braking_met() {
     // 20 mrad out, closing at 0.6 °/s: coasting crosses the edge within the cycle
-    let (g, s, lambda) = closing_case(0.5, 0.02, 0.6 * std::f64::consts::PI / 180.0);
+    let (g, s, _) = closing_case(0.5, 0.02, 0.6 * std::f64::consts::PI / 180.0);
     let ctx = ctx_of(&[(g, 0.0)]);
     let coast = ctx.judge(&s, &Vec3::zeros());
     assert!(coast.hard < 0.0, "{coast:?}");
@@ -524,7 +529,6 @@ fn judge_scores_coasting_into_a_hard_cone_short_and_braking_met() {
     assert!(j.feasible(), "{j:?}");
     // and it ranks above coasting toward the cone
     assert!(j.rank() > ctx.judge(&s, &Vec3::zeros()).rank());
-    let _ = lambda;
 }
 
 #[test]
@@ -533,7 +537,7 @@ fn judge_timed_score_counts_the_accumulator_and_the_exit() {
     // overruns during the cycle (2 s); a cone with the whole budget left is met
     let half: f64 = 0.4;
     let th = half - 0.03;
-    let b = Vec3::new(th.sin(), 0.0, th.cos());
+    let b = from_z(th);
     let g = geo(Vec3::z(), b, half);
     let ctx = ctx_of(&[(g, 40.0)]);
     let mut s = at_rest(Rot::identity(), Vec3::zeros());
@@ -557,7 +561,7 @@ fn escape_search_leaves_a_timed_cone_the_static_escape_ignores() {
     let d2r = std::f64::consts::PI / 180.0;
     let (hard, s, _) = closing_case(0.5, 0.005, -0.2 * d2r);
     let th: f64 = 0.505 + 0.3 + 0.02;
-    let timed = geo(Vec3::new(th.sin(), 0.0, th.cos()), hard.b, 0.3);
+    let timed = geo(from_z(th), hard.b, 0.3);
     assert!((timed.theta(&Rot::identity(), 0.0) - 0.32).abs() < 1e-12);
     let ctx = ctx_of(&[(hard, 0.0), (timed, 40.0)]);
     let mut s = s;
@@ -625,7 +629,7 @@ fn timed_exit_toward_a_near_hard_cone_is_blocked() {
     // placed on that side, 5 mrad beyond b's exit point, makes the exit close on it
     let half: f64 = 0.3;
     let th = half - 0.02;
-    let b = Vec3::new(th.sin(), 0.0, th.cos());
+    let b = from_z(th);
     let timed = geo(Vec3::z(), b, half);
     let s = at_rest(Rot::identity(), Vec3::zeros());
     let e = timed.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
@@ -642,17 +646,13 @@ fn timed_exit_toward_a_near_hard_cone_is_blocked() {
     );
     assert_eq!(t_free, plain);
     // hard cone beyond b in the exit direction, its edge 5 mrad from b
-    let c_h = Vec3::new((th + 0.005 + 0.2).sin(), 0.0, (th + 0.005 + 0.2).cos());
+    let c_h = from_z(th + 0.005 + 0.2);
     let hard = geo(c_h, b, 0.2);
     let blocked = ctx_of(&[(timed, 60.0), (hard, 0.0)]);
     let t = blocked.exit_time(&blocked.active[0], &e, &s);
     assert_eq!(t, f64::INFINITY);
     // the same hard cone on the far side (behind b) does not block
-    let c_b = Vec3::new(
-        (th - 0.005 - 0.2 - 2.0 * half).sin(),
-        0.0,
-        (th - 0.005 - 0.2 - 2.0 * half).cos(),
-    );
+    let c_b = from_z(th - 0.005 - 0.2 - 2.0 * half);
     let behind = geo(c_b, b, 0.2);
     let ok = ctx_of(&[(timed, 60.0), (behind, 0.0)]);
     assert_eq!(ok.exit_time(&ok.active[0], &e, &s), t_free);
