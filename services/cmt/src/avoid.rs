@@ -16,7 +16,7 @@
 //! Avoidance keeps no state of its own: the orientation latches and the DROP/KEEP timer travel in the
 //! request and come back in the result, so a restarted avoidance process continues seamlessly.
 
-use crate::geom::{exit_time, Eval, Geo};
+use crate::geom::{exit_time, time_to_cover, Eval, Geo, DECEL_SAFETY};
 use cmt_math::{
     arr, attitude_angle, error_rot, error_vec, exp_rot, propagate_n, quat, rot, step_limited, v3,
     Ellipsoid, Rot, Vec3,
@@ -249,7 +249,7 @@ impl Ctx {
     fn escape_search(&self, s: &PathState, extra: &[usize], tried: &[Vec3]) -> Vec3 {
         let base = escape_accel(self, s, extra);
         let j0 = self.judge(s, &base);
-        if j0.feasible() {
+        if j0.feasible() || (j0.timed >= 0.0 && self.rollout_ok(s, &base)) {
             return base;
         }
         // the near constraints' escape axes, nearest edge first
@@ -324,6 +324,25 @@ impl Ctx {
         best.0
     }
 
+    /// Does holding `a` over one avoidance cycle keep every hard cone `keep_margin` away, and does the
+    /// escape of [`Ctx::escape_rollout`] started at the cycle's end work? The rollout follows the
+    /// escape itself where [`Ctx::judge`] estimates its stopping distance at the cycle's end; the escape
+    /// search keeps the joint escape when the rollout passes it though the estimate falls short, so
+    /// that what was verified when an earlier candidate was accepted is what is commanded.
+    fn rollout_ok(&self, start: &PathState, a: &Vec3) -> bool {
+        let mut s = *start;
+        for _ in 0..AVOID_PERIOD_CYCLES {
+            s = self.step(&s, a);
+            let hit = self.active.iter().any(|c| {
+                !c.timed && c.geo.theta(&s.r, s.tau) < c.geo.half_angle + self.p.keep_margin
+            });
+            if hit {
+                return false;
+            }
+        }
+        self.escape_rollout(&s).is_none()
+    }
+
     /// The time a timed cone's body vector would still spend inside it (SPEC §4.2 estimate) at state
     /// `s`, with the exit deceleration reduced for near hard cones the exit would push toward
     /// ([design]): the part of the exit direction λ that closes on a near hard cone (negative along its
@@ -353,9 +372,120 @@ impl Ctx {
             e.exit_rate(&self.rate),
         );
         if t > 0.0 && along < EXIT_BLOCKED {
-            f64::INFINITY
+            self.slide_exit_time(c, s)
         } else {
             t
+        }
+    }
+
+    /// The time to leave timed cone `c` by sliding along the hard cones that block its direct exit
+    /// ([design]): the exit path is marched in [`SLIDE_STEP`] rotations — each along the cone's escape
+    /// axis λ with the components that close on touching hard cones (within [`SLIDE_NEAR`] of their
+    /// keep margin) projected out, or, where nothing of λ is left (λ opposite a hard cone's, as in the
+    /// neck between two tangent cones), about the blocking cone's celestial vector, which keeps that
+    /// cone's separation exactly; both senses are tried there. The path's length is then covered 1-D
+    /// from the rate along its first step (reversing it first if it points back) with the smallest
+    /// acceleration and the rate limit along that step. `+∞` when no path leaves within
+    /// [`SLIDE_MAX_STEPS`] steps.
+    fn slide_exit_time(&self, c: &Active, s: &PathState) -> f64 {
+        let (first, t) = self.slide_dir(c, &s.r, s.tau, None);
+        let mut starts: HVec<Vec3, 3> = [t, -t].into_iter().collect();
+        if let Slide::Along(u) = first {
+            let _ = starts.push(u);
+        }
+        let mut best = f64::INFINITY;
+        for u0 in starts {
+            let Some(dist) = self.slide_length(c, s, u0) else {
+                continue;
+            };
+            let alpha = self.alpha_min * DECEL_SAFETY;
+            let w_max = self.rate.max_along(&u0);
+            let v0 = s.w.dot(&u0);
+            let t = if v0 >= 0.0 {
+                time_to_cover(dist, v0, alpha, w_max)
+            } else {
+                -v0 / alpha + time_to_cover(dist + 0.5 * v0 * v0 / alpha, 0.0, alpha, w_max)
+            };
+            best = best.min(t);
+        }
+        best
+    }
+
+    /// Length of the slide path out of timed cone `c` from `s` whose first step is `u0`, rad (see
+    /// [`Ctx::slide_exit_time`]); `None` when it does not leave within [`SLIDE_MAX_STEPS`].
+    fn slide_length(&self, c: &Active, s: &PathState, u0: Vec3) -> Option<f64> {
+        let mut r = s.r;
+        let mut u = u0;
+        let mut prev = c.geo.theta(&r, s.tau) - c.geo.half_angle;
+        for k in 0..SLIDE_MAX_STEPS {
+            if k > 0 {
+                // never back along the path: where the exit axis turns back, go on about the blocking
+                // cone in the sense already taken
+                u = match self.slide_dir(c, &r, s.tau, Some(u)) {
+                    (Slide::Along(d), t) => {
+                        if d.dot(&u) < 0.0 {
+                            t
+                        } else {
+                            d
+                        }
+                    }
+                    (Slide::Around(d), _) => d,
+                };
+            }
+            r *= exp_rot(&(u * SLIDE_STEP));
+            let m = c.geo.theta(&r, s.tau) - c.geo.half_angle;
+            if m >= 0.0 {
+                // the edge crossed within this step: interpolate
+                let f = if m - prev > 0.0 {
+                    -prev / (m - prev)
+                } else {
+                    1.0
+                };
+                return Some((k as f64 + f.clamp(0.0, 1.0)) * SLIDE_STEP);
+            }
+            prev = m;
+        }
+        None
+    }
+
+    /// One step's direction of the slide out of timed cone `c` at attitude `r` (see
+    /// [`Ctx::slide_exit_time`]); `prev` (the last step) picks the sense about a blocking cone's
+    /// celestial vector.
+    fn slide_dir(&self, c: &Active, r: &Rot, tau: f64, prev: Option<Vec3>) -> (Slide, Vec3) {
+        let zero = Vec3::zeros();
+        let e = c.geo.eval(r, &zero, tau);
+        let mut d = e.lambda;
+        let mut push = Vec3::zeros();
+        let mut nearest: Option<(f64, Vec3)> = None;
+        for h in self.active.iter().filter(|h| !h.timed) {
+            let eh = h.geo.eval(r, &zero, tau);
+            let m = eh.theta - h.geo.half_angle - self.p.keep_margin;
+            if m > SLIDE_NEAR {
+                continue;
+            }
+            let k = d.dot(&eh.lambda);
+            if k < 0.0 {
+                // close on it no nearer than the follow margin, more slowly as the path gets there
+                let keep = ((m - self.p.follow_margin) / SLIDE_NEAR).clamp(0.0, 1.0);
+                d -= eh.lambda * (k * (1.0 - keep));
+                if nearest.is_none_or(|n| m < n.0) {
+                    nearest = Some((m, eh.c_b));
+                }
+            }
+            if m < 0.0 {
+                push += eh.lambda;
+            }
+        }
+        let t = nearest.map_or(e.circulation(&c.geo.b), |n| n.1);
+        let t = match prev {
+            Some(p) if p.dot(&t) < 0.0 => -t,
+            _ => t,
+        };
+        let around = (t + push).normalize();
+        if d.norm() >= EXIT_BLOCKED {
+            (Slide::Along((d.normalize() + push).normalize()), around)
+        } else {
+            (Slide::Around(around), around)
         }
     }
 
@@ -469,6 +599,20 @@ impl Ctx {
 /// Below this fraction of the exit deceleration left by near hard cones, a timed cone's exit counts as
 /// blocked (see `Ctx::exit_time`).
 pub const EXIT_BLOCKED: f64 = 0.1;
+
+/// Step of the slide path of [`Ctx::slide_exit_time`], rad.
+pub const SLIDE_STEP: f64 = 0.01;
+/// Longest slide path [`Ctx::slide_exit_time`] follows, in steps (1.5 rad).
+pub const SLIDE_MAX_STEPS: usize = 150;
+/// A hard cone within this distance of its keep margin shapes the slide path, rad.
+pub const SLIDE_NEAR: f64 = 0.01;
+
+/// First step of a slide path: along what is left of the exit axis, or about a blocking cone's
+/// celestial vector (either sense) where nothing is left.
+enum Slide {
+    Along(Vec3),
+    Around(Vec3),
+}
 
 /// Step of [`Ctx::escape_rollout`], s.
 pub const ROLLOUT_DT: f64 = 1.0;

@@ -650,10 +650,48 @@ fn timed_exit_toward_a_near_hard_cone_is_blocked() {
     let hard = geo(c_h, b, 0.2);
     let blocked = ctx_of(&[(timed, 60.0), (hard, 0.0)]);
     let t = blocked.exit_time(&blocked.active[0], &e, &s);
-    assert_eq!(t, f64::INFINITY);
+    // the straight exit is blocked: the estimate is the slide around the hard cone, a longer way out
+    assert_eq!(t, blocked.slide_exit_time(&blocked.active[0], &s));
+    assert!(t.is_finite() && t > t_free, "{t} vs {t_free}");
     // the same hard cone on the far side (behind b) does not block
     let c_b = from_z(th - 0.005 - 0.2 - 2.0 * half);
     let behind = geo(c_b, b, 0.2);
     let ok = ctx_of(&[(timed, 60.0), (behind, 0.0)]);
     assert_eq!(ok.exit_time(&ok.active[0], &e, &s), t_free);
+}
+
+#[test]
+fn timed_exit_from_the_neck_of_tangent_cones_slides_along_the_hard_edge() {
+    // a timed cone about z (0.3 rad) and a hard cone (0.6 rad) whose edges meet 0.5 mrad apart on the
+    // x side; b 1 mrad inside the timed cone at the neck: its exit axis points straight at the hard cone
+    let (half_t, half_h) = (0.3, 0.6);
+    let b = from_z(half_t - 0.001);
+    let timed = geo(Vec3::z(), b, half_t);
+    let hard = geo(from_z(half_t + half_h + 0.0005), b, half_h);
+    let cx = ctx_of(&[(timed, 60.0), (hard, 0.0)]);
+    let id = Rot::identity();
+    let e_t = timed.eval(&id, &Vec3::zeros(), 0.0);
+    let e_h = hard.eval(&id, &Vec3::zeros(), 0.0);
+    assert!(e_t.lambda.dot(&e_h.lambda) < -0.999);
+    let rest = at_rest(id, Vec3::zeros());
+    let t_rest = cx.exit_time(&cx.active[0], &e_t, &rest);
+    // leaving takes longer than the 1 mrad straight out (which would enter the hard cone), but not
+    // longer than crossing the whole timed cone
+    let alpha = cx.alpha_min * crate::geom::DECEL_SAFETY;
+    let straight = time_to_cover(0.001, 0.0, alpha, cx.rate.max_along(&e_t.lambda));
+    let across = time_to_cover(2.0 * half_t, 0.0, alpha, cx.rate.min_axis());
+    assert!(
+        t_rest > straight && t_rest < across,
+        "{straight} < {t_rest} < {across}"
+    );
+    // moving along the neck (about the hard cone's axis, which keeps its separation) is a head start,
+    // either way
+    let along = e_h.c_b;
+    for sense in [1.0, -1.0] {
+        let w = along * (sense * 2e-3);
+        let s = at_rest(id, w);
+        let e = timed.eval(&id, &w, 0.0);
+        let t = cx.exit_time(&cx.active[0], &e, &s);
+        assert!(t < 0.8 * t_rest, "sense {sense}: {t} vs at rest {t_rest}");
+    }
 }
