@@ -692,7 +692,7 @@ impl Detection {
             if let Some((r, w)) = state {
                 let close_att = attitude_angle(&r, &rot(&acm.q)) <= self.params.merge_angle;
                 let close_rate = (v3(&acm.w) - w).norm() <= alpha_min * DETECT_PERIOD_S;
-                if close_att && close_rate {
+                if close_att && close_rate && self.merge_coast_clear(&evals, &acm, alpha_min) {
                     self.disengage();
                     flags |= cmd_flags::MERGED;
                     o.event(Event::new(
@@ -951,6 +951,55 @@ impl Detection {
 }
 
 /// ACM's path sampled at 0, L/4, …, L with its constant acceleration (SPEC §4.1).
+impl Detection {
+    /// Would a re-engagement right after a merge still stop outside every hard AVOID cone? See
+    /// [`coast_clear`]; the cones are this cycle's hard AVOID constraints whose vectors IVP knows.
+    fn merge_coast_clear(&self, evals: &[ConsEval], acm: &AttitudeState, alpha_min: f64) -> bool {
+        let hard: HVec<Geo, MAX_CONSTRAINTS> = self
+            .table
+            .slots()
+            .iter()
+            .zip(evals)
+            .filter(|(slot, _)| slot.c.ctype == ConstraintType::Avoid && !slot.c.is_timed())
+            .filter_map(|(_, ev)| ev.geo)
+            .collect();
+        let margin = self.params.keep_margin + self.params.follow_margin;
+        coast_clear(&hard, acm, alpha_min, margin)
+    }
+}
+
+/// The merge's coast test ([design], SPEC §5.8): on engagement CMT coasts with zero acceleration until
+/// the first avoidance result (SPEC §5.1), which takes up to [`MERGE_COAST_S`]; ACM's path may be legal
+/// only with ACM's own acceleration (a slew braking beside a cone). So a merge also waits until ACM's
+/// state, coasted that long at its rate (sampled every 0.5 s from now), keeps `margin` from every cone in `hard`,
+/// with the stopping distance at `alpha_min` to spare at its end. Without it, a merge and the next
+/// imminence a few cycles later (ACM's 4 s path grazing the edge) left CMT coasting into the cone.
+pub fn coast_clear(hard: &[Geo], acm: &AttitudeState, alpha_min: f64, margin: f64) -> bool {
+    let n = (MERGE_COAST_S / COAST_SAMPLE_S) as usize;
+    let w = v3(&acm.w);
+    let mut r = rot(&acm.q);
+    let mut path: HVec<Rot, 17> = [r].into_iter().collect();
+    for _ in 0..n {
+        r = propagate_n(&r, &w, &Vec3::zeros(), COAST_SAMPLE_S, 1).0;
+        let _ = path.push(r);
+    }
+    hard.iter().all(|geo| {
+        let clear = path
+            .iter()
+            .enumerate()
+            .all(|(j, r)| geo.theta(r, COAST_SAMPLE_S * j as f64) >= geo.half_angle + margin);
+        let end = geo.eval(&r, &w, MERGE_COAST_S);
+        clear && end.theta >= geo.half_angle + end.stopping(alpha_min) + margin
+    })
+}
+
+/// Sample step of [`coast_clear`], s.
+const COAST_SAMPLE_S: f64 = 0.5;
+
+/// How long a re-engagement coasts at most before the first avoidance result, s (see
+/// [`coast_clear`]): up to one avoidance period waiting for the next request, one for the result.
+pub const MERGE_COAST_S: f64 = 2.0 * ipc_types::AVOID_PERIOD_S;
+
 fn acm_samples(acm: &AttitudeState, lookahead: f64) -> [(Rot, Vec3); 5] {
     let mut r = rot(&acm.q);
     let mut w = v3(&acm.w);

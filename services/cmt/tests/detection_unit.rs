@@ -465,3 +465,82 @@ fn restored_detection_checks_ivp_identically() {
     cp.ivp_track.inertial[0].dir = [f64::NAN; 3];
     assert!(Detection::restore(&cp, acm_at_rest(0).state).is_err());
 }
+
+/// The merge's coast test (`detect::coast_clear`): ACM's state coasted with zero acceleration for
+/// `MERGE_COAST_S` must stay out of every hard cone with the stopping distance to spare at the end.
+mod merge_coast {
+    use cmt_core::detect::{coast_clear, MERGE_COAST_S};
+    use cmt_core::geom::Geo;
+    use cmt_math::{arr, exp_rot, propagate_n, quat, Vec3};
+    use ipc_types::AttitudeState;
+    use proptest::prelude::*;
+
+    const MARGIN: f64 = 1.7e-3;
+    const ALPHA: f64 = 0.35e-3;
+
+    fn cone() -> Geo {
+        Geo {
+            c: Vec3::z(),
+            nu: Vec3::zeros(),
+            b: Vec3::x(),
+            half_angle: 30f64.to_radians(),
+        }
+    }
+
+    /// ACM with body x `sep` rad beyond the cone's edge, moving straight at it at `closing` rad/s
+    /// (negative: away).
+    fn acm(sep: f64, closing: f64) -> AttitudeState {
+        let g = cone();
+        // x̂ at angle θ from ẑ in the x–z plane: rotate about −y by 90° − θ
+        let th = g.half_angle + sep;
+        let r = exp_rot(&(Vec3::y() * -(std::f64::consts::FRAC_PI_2 - th)));
+        assert!((g.theta(&r, 0.0) - th).abs() < 1e-12);
+        let lambda = g.eval(&r, &Vec3::zeros(), 0.0).lambda;
+        AttitudeState {
+            q: quat(&r),
+            w: arr(&(-lambda * closing)),
+            a: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn a_coast_that_could_not_stop_holds_the_merge() {
+        let g = [cone()];
+        // 40 mrad out at 5 mrad/s: 20 mrad left after the 4 s coast, 36 mrad needed to stop
+        assert!(!coast_clear(&g, &acm(0.040, 5e-3), ALPHA, MARGIN));
+        // the same place at rest, moving away, or closing slowly: clear
+        assert!(coast_clear(&g, &acm(0.040, 0.0), ALPHA, MARGIN));
+        assert!(coast_clear(&g, &acm(0.040, -5e-3), ALPHA, MARGIN));
+        assert!(coast_clear(&g, &acm(0.040, 1e-3), ALPHA, MARGIN));
+        // already within the margin: never
+        assert!(!coast_clear(&g, &acm(1e-3, 0.0), ALPHA, MARGIN));
+        // no hard cone: always
+        assert!(coast_clear(&[], &acm(0.0, 5e-3), ALPHA, MARGIN));
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+        /// Whenever the test clears a merge, the coast itself, sampled at 50 ms, keeps the margin and its end
+        /// can still be braked outside (1-D along the escape axis at `ALPHA`, as the stopping distance says).
+        #[test]
+        fn a_cleared_coast_keeps_out(
+            sep in 0.0f64..0.2,
+            rate in prop::array::uniform3(-8e-3f64..8e-3),
+        ) {
+            let mut s = acm(sep, 0.0);
+            s.w = rate;
+            let g = cone();
+            if coast_clear(&[g], &s, ALPHA, MARGIN) {
+                let (mut r, w) = (cmt_math::rot(&s.q), Vec3::from(rate));
+                for k in 1..=80 {
+                    r = propagate_n(&r, &w, &Vec3::zeros(), MERGE_COAST_S / 80.0, 1).0;
+                    let th = g.theta(&r, 0.0);
+                    // between the 0.5 s samples a grazing path dips by at most (|ω|·0.25 s)²·cot θ / 2 ≈ 1e-5 rad
+                    prop_assert!(th >= g.half_angle + MARGIN - 3e-5, "sample {k}: {th}");
+                }
+                let e = g.eval(&r, &w, 0.0);
+                prop_assert!(e.theta - e.closing.max(0.0).powi(2) / (2.0 * ALPHA) >= g.half_angle + MARGIN - 1e-9);
+            }
+        }
+    }
+}
