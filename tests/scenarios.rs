@@ -258,12 +258,26 @@ fn cli_sim_exit_codes() {
     assert!(String::from_utf8_lossy(&bad.stderr).contains("does_not_exist.toml"));
 }
 
-/// Campaign findings that the rate-limit fix of `cmt_math::step_limited` resolved (an escape at the rate
-/// limit used to be reduced to zero acceleration): both now keep every SPEC §8 property, and the
-/// independent checker agrees. The remaining findings in that folder are open (docs/CAMPAIGN.md).
+/// Every campaign finding kept in `tests/data/campaign_findings` (cases that once violated a SPEC §8
+/// property; its README says what each one was and what fixed it) now keeps every property, and the
+/// independent checker agrees. A new finding is added to the folder while open, so this test lists the
+/// fixed ones by name rather than globbing the folder.
 #[test]
 fn fixed_campaign_findings_hold() {
-    for case in ["case-007353", "case-001747"] {
+    for case in [
+        "case-000001",
+        "case-000004",
+        "case-000134",
+        "case-000708",
+        "case-000805",
+        "case-000816",
+        "case-000828",
+        "case-001135",
+        "case-001593",
+        "case-001747",
+        "case-002138",
+        "case-007353",
+    ] {
         let path = root()
             .join("tests/data/campaign_findings")
             .join(format!("{case}.toml"));
