@@ -383,7 +383,8 @@ impl Ctx {
     /// axis λ with the components that close on touching hard cones (within [`SLIDE_NEAR`] of their
     /// keep margin) projected out, or, where nothing of λ is left (λ opposite a hard cone's, as in the
     /// neck between two tangent cones), about the blocking cone's celestial vector, which keeps that
-    /// cone's separation exactly; both senses are tried there. The path's length is then covered 1-D
+    /// cone's separation exactly. Three paths are marched — starting each way about the nearest blocking
+    /// cone, and along what is left of λ — and the quickest counts. Each path's length is then covered 1-D
     /// from the rate along its first step (reversing it first if it points back) with the smallest
     /// acceleration and the rate limit along that step. `+∞` when no path leaves within
     /// [`SLIDE_MAX_STEPS`] steps.
