@@ -58,7 +58,38 @@ pub struct PathState {
     pub tacc: [f64; MAX_CONSTRAINTS],
 }
 
+impl Active {
+    /// A hard AVOID cone at table slot `idx`, no latches.
+    pub fn hard(idx: usize, geo: Geo) -> Active {
+        Active {
+            idx,
+            geo,
+            timed: false,
+            max_time: 0.0,
+            decay: 0.0,
+            acm_imminent: false,
+            orientation: 0,
+        }
+    }
+}
+
 impl Ctx {
+    /// A context of resolved constraints and the active ellipsoids.
+    pub fn new(
+        active: HVec<Active, MAX_CONSTRAINTS>,
+        rate: Ellipsoid,
+        accel: Ellipsoid,
+        p: CmtParams,
+    ) -> Ctx {
+        Ctx {
+            active,
+            alpha_min: accel.min_axis(),
+            rate,
+            accel,
+            p,
+        }
+    }
+
     /// Resolve the request: AVOID constraints whose vectors IVP knows. Returns `None` when the request
     /// is unusable (its limits are not valid ellipsoids).
     pub fn from_request(req: &AvoidRequest) -> Option<Ctx> {
@@ -102,13 +133,7 @@ impl Ctx {
                 orientation: rt.orientation.signum(),
             });
         }
-        Some(Ctx {
-            active,
-            alpha_min: accel.min_axis(),
-            rate,
-            accel,
-            p: req.params,
-        })
+        Some(Ctx::new(active, rate, accel, req.params))
     }
 
     /// One 125 ms step of the commanded path, with the timed accumulators (SPEC §4.2 rule applied to the
@@ -349,21 +374,7 @@ impl Ctx {
     /// escape axis) is projected out, and only what is left along λ is counted, once the body vector is
     /// inside. An exit blocked that way (less than [`EXIT_BLOCKED`] left) takes forever.
     fn exit_time(&self, c: &Active, e: &Eval, s: &PathState) -> f64 {
-        let mut d = e.lambda;
-        // only once inside: outside, the deceleration that keeps the body vector out brakes a motion
-        // away from whatever lies behind it
-        let inside = e.theta < c.geo.half_angle;
-        for h in self.active.iter().filter(|h| inside && !h.timed) {
-            let eh = h.geo.eval(&s.r, &s.w, s.tau);
-            if eh.theta - h.geo.half_angle > near_distance(self, &eh, &s.w) {
-                continue;
-            }
-            let k = d.dot(&eh.lambda);
-            if k < 0.0 {
-                d -= eh.lambda * k;
-            }
-        }
-        let along = d.dot(&e.lambda);
+        let along = self.exit_share(c, e, s);
         let t = exit_time(
             e.theta,
             e.closing,
@@ -376,6 +387,28 @@ impl Ctx {
         } else {
             t
         }
+    }
+
+    /// The share of timed cone `c`'s exit axis λ left once the components that close on near hard
+    /// cones are projected out (see [`Ctx::exit_time`]); 1 outside the cone.
+    fn exit_share(&self, c: &Active, e: &Eval, s: &PathState) -> f64 {
+        // only once inside: outside, the deceleration that keeps the body vector out brakes a motion
+        // away from whatever lies behind it
+        if e.theta >= c.geo.half_angle {
+            return 1.0;
+        }
+        let mut d = e.lambda;
+        for h in self.active.iter().filter(|h| !h.timed) {
+            let eh = h.geo.eval(&s.r, &s.w, s.tau);
+            if eh.theta - h.geo.half_angle > near_distance(self, &eh, &s.w) {
+                continue;
+            }
+            let k = d.dot(&eh.lambda);
+            if k < 0.0 {
+                d -= eh.lambda * k;
+            }
+        }
+        d.dot(&e.lambda)
     }
 
     /// The time to leave timed cone `c` by sliding along the hard cones that block its direct exit
@@ -500,23 +533,34 @@ impl Ctx {
                 let _ = out.push(j);
             }
         }
+        for j in self.jointly_unsaved(s, self.p.keep_margin) {
+            let _ = out.push(j);
+        }
+        out
+    }
+
+    /// The hard cones (indices in `active`) that the joint escape of [`Ctx::escape_plan`] from `s`
+    /// would not stop outside with `margin` to spare; empty when its worst slack meets `margin`.
+    pub fn jointly_unsaved(&self, s: &PathState, margin: f64) -> HVec<usize, MAX_CONSTRAINTS> {
+        let mut out = HVec::new();
         let (a, worst) = self.escape_plan(s, &[]);
-        if worst < self.p.keep_margin {
-            for (j, c) in self.active.iter().enumerate() {
-                if c.timed {
-                    continue;
-                }
-                let e = c.geo.eval(&s.r, &s.w, s.tau);
-                let d = e.theta - c.geo.half_angle;
-                // only the cones the escape was planned for: a far cone the escape does not decelerate
-                // has no stopping point (slack −∞) without being at risk, and naming it would make the
-                // fallback escape plan for it instead of the near cone that is
-                if d > near_distance(self, &e, &s.w) {
-                    continue;
-                }
-                if slack(&e, d, &a) < self.p.keep_margin {
-                    let _ = out.push(j);
-                }
+        if worst >= margin {
+            return out;
+        }
+        for (j, c) in self.active.iter().enumerate() {
+            if c.timed {
+                continue;
+            }
+            let e = c.geo.eval(&s.r, &s.w, s.tau);
+            let d = e.theta - c.geo.half_angle;
+            // only the cones the escape was planned for: a far cone the escape does not decelerate
+            // has no stopping point (slack −∞) without being at risk, and naming it would make the
+            // fallback escape plan for it instead of the near cone that is
+            if d > near_distance(self, &e, &s.w) {
+                continue;
+            }
+            if slack(&e, d, &a) < margin {
+                let _ = out.push(j);
             }
         }
         out
@@ -584,7 +628,7 @@ impl Ctx {
                     let bad = if c.timed {
                         p.tacc[c.idx] > c.max_time - self.p.timed_margin_s
                     } else {
-                        c.geo.theta(&p.r, p.tau) < c.geo.half_angle
+                        c.geo.theta(&p.r, p.tau) < c.geo.half_angle + self.p.keep_margin
                     };
                     if bad {
                         return Some(j);

@@ -13,7 +13,7 @@
 //! 6. the command is formed; CMT-attitude accumulators and separations are updated;
 //! 7. every 16th cycle while engaged, an avoidance request is released, its result due at `k + 16`.
 
-use crate::avoid::{accumulate, Ctx, PathState};
+use crate::avoid::{accumulate, Active, Ctx, PathState};
 use crate::geom::{exit_time, Geo};
 use crate::table::{set_param, validate_ellipsoids, Table, TableError};
 use cmt_math::{
@@ -479,21 +479,26 @@ impl Detection {
         let lookahead = self.params.lookahead_s;
         let timed_margin = self.params.timed_margin_s;
         let keep_follow = self.params.keep_margin + self.params.follow_margin;
-        for (i, slot) in self.table.slots_mut().iter_mut().enumerate() {
-            let c = slot.c;
-            let (Some(ci), Some(bv)) = (
+        for (i, slot) in self.table.slots().iter().enumerate() {
+            let c = &slot.c;
+            if let (Some(ci), Some(bv)) = (
                 vectors.find_inertial(c.celestial.as_str()),
                 vectors.find_body(c.body.as_str()),
-            ) else {
+            ) {
+                evals[i].geo = Some(Geo {
+                    c: v3(&ci.dir),
+                    nu: v3(&ci.nu),
+                    b: v3(&bv.dir),
+                    half_angle: c.half_angle,
+                });
+            }
+        }
+        let joint = self.joint_imminent(&evals, samples[samples.len() - 1], rate_e, accel_e);
+        for (i, slot) in self.table.slots_mut().iter_mut().enumerate() {
+            let c = slot.c;
+            let Some(geo) = evals[i].geo else {
                 continue;
             };
-            let geo = Geo {
-                c: v3(&ci.dir),
-                nu: v3(&ci.nu),
-                b: v3(&bv.dir),
-                half_angle: c.half_angle,
-            };
-            evals[i].geo = Some(geo);
             if c.ctype == ConstraintType::Off {
                 slot.rt.imminent = false;
                 continue;
@@ -508,7 +513,9 @@ impl Detection {
                 // [design] margin: the cone edge kept by avoidance, the follow distance, and one cycle
                 // of closing (imminence is only seen at 125 ms granularity)
                 let margin = keep_follow + e_l.closing.max(0.0) * DETECT_PERIOD_S;
-                crossed || e_l.theta < c.half_angle + e_l.stopping(alpha_min) + margin
+                crossed
+                    || e_l.theta < c.half_angle + e_l.stopping(alpha_min) + margin
+                    || joint & (1 << i) != 0
             } else {
                 slot.rt.tacc_pred = accumulate(
                     slot.rt.tacc_pred,
@@ -947,6 +954,44 @@ impl Detection {
             tacc: req.runtime.map(|x| x.tacc_cmt),
         };
         crate::avoid::fallback_accel(&ctx, &s)
+    }
+}
+
+impl Detection {
+    /// The hard AVOID cones (bit i: slot i) whose imminence only shows jointly ([design]): at the end of
+    /// ACM's 4 s path, the joint escape of [`Ctx::escape_plan`] over the near hard cones would not stop
+    /// outside all of them with the keep and follow margins to spare ([`Ctx::jointly_unsaved`]).
+    /// The per-cone test (stopping distance along each cone's own escape axis) misses a body vector
+    /// heading for the narrow gap between two cones, where stopping short of one pushes it into the
+    /// other: campaign case 5857, engaged 50 mrad from K3 with K1 6.5 mrad away across a 2.3 mrad gap.
+    fn joint_imminent(
+        &self,
+        evals: &[ConsEval],
+        (r, w): (Rot, Vec3),
+        rate: Ellipsoid,
+        accel: Ellipsoid,
+    ) -> u32 {
+        let mut active: HVec<Active, MAX_CONSTRAINTS> = HVec::new();
+        for (i, (slot, ev)) in self.table.slots().iter().zip(evals).enumerate() {
+            let c = &slot.c;
+            if let (Some(geo), ConstraintType::Avoid, false) = (ev.geo, c.ctype, c.is_timed()) {
+                let _ = active.push(Active::hard(i, geo));
+            }
+        }
+        if active.len() < 2 {
+            return 0;
+        }
+        let ctx = Ctx::new(active, rate, accel, self.params);
+        let s = PathState {
+            r,
+            w,
+            tau: self.params.lookahead_s,
+            tacc: [0.0; MAX_CONSTRAINTS],
+        };
+        let margin = self.params.keep_margin + self.params.follow_margin;
+        ctx.jointly_unsaved(&s, margin)
+            .iter()
+            .fold(0, |m, &j| m | 1 << ctx.active[j].idx)
     }
 }
 

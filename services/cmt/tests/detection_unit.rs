@@ -544,3 +544,63 @@ mod merge_coast {
         }
     }
 }
+
+/// Detection's joint imminence (`Detection::joint_imminent`, [design]): a body vector heading at speed
+/// for the narrow corridor between two hard cones is imminent for both, though each cone alone is not —
+/// stopping short of one along its own escape axis is not possible without nearing the other, and the
+/// brake that serves both decelerates each only by the part of the rate that closes on it. Deliberately
+/// conservative: ACM's straight pass through the corridor (5 mrad each side) would itself stay out.
+#[test]
+fn a_fast_approach_to_a_narrow_corridor_is_imminent_for_both_cones() {
+    let half: f64 = 30.0;
+    let gap = 0.005;
+    // cone axes in the x–y plane, 30° + 5 mrad either side of x
+    let a = half.to_radians() + gap;
+    let world = World {
+        inertial: vec![
+            ("P".into(), Vec3::new(a.cos(), a.sin(), 0.0), Vec3::zeros()),
+            ("M".into(), Vec3::new(a.cos(), -a.sin(), 0.0), Vec3::zeros()),
+        ],
+        body: vec![("X".into(), Vec3::x())],
+    };
+    // x̂ 88 mrad above the plane, moving down (about +y) at 12 mrad/s: 40 mrad above it after the 4 s
+    // look-ahead, closing on each cone at 0.8 mrad/s with 6.8 mrad to go
+    let acm = ConstRate {
+        r0: exp_rot(&(Vec3::y() * -0.088)),
+        w: Vec3::new(0.0, 0.012, 0.0),
+    };
+    let imminent = |entries: &[ConstraintEntry]| {
+        let r = run(
+            &world,
+            entries,
+            limits_rcs(),
+            CmtParams::default(),
+            &|k| acm.at(k),
+            1,
+        );
+        r.rows[0].imminent_mask
+    };
+    let p = entry("KP", "P", "X", half, 0.0, 0.0);
+    let m = entry("KM", "M", "X", half, 0.0, 0.0);
+    assert_eq!(
+        imminent(&[p]),
+        0,
+        "one cone alone is saved by its own escape"
+    );
+    assert_eq!(imminent(&[m]), 0);
+    assert_eq!(imminent(&[p, m]), 0b11, "together neither is");
+    // slowly (3 mrad/s) the brake suffices for both
+    let slow = ConstRate {
+        r0: exp_rot(&(Vec3::y() * -0.052)),
+        w: Vec3::new(0.0, 0.003, 0.0),
+    };
+    let r = run(
+        &world,
+        &[p, m],
+        limits_rcs(),
+        CmtParams::default(),
+        &|k| slow.at(k),
+        1,
+    );
+    assert_eq!(r.rows[0].imminent_mask, 0);
+}
