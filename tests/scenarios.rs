@@ -276,6 +276,7 @@ fn fixed_campaign_findings_hold() {
         "case-001593",
         "case-001747",
         "case-002138",
+        "case-005857",
         "case-007353",
     ] {
         let path = root()
