@@ -397,10 +397,12 @@ impl Ctx {
         if e.theta >= c.geo.half_angle {
             return 1.0;
         }
+        // the exit travels the depth: a hard cone within that (and its near distance) lies in its way
+        let depth = c.geo.half_angle - e.theta;
         let mut d = e.lambda;
         for h in self.active.iter().filter(|h| !h.timed) {
             let eh = h.geo.eval(&s.r, &s.w, s.tau);
-            if eh.theta - h.geo.half_angle > near_distance(self, &eh, &s.w) {
+            if eh.theta - h.geo.half_angle > depth + near_distance(self, &eh, &s.w) {
                 continue;
             }
             let k = d.dot(&eh.lambda);

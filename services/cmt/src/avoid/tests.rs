@@ -695,3 +695,24 @@ fn timed_exit_from_the_neck_of_tangent_cones_slides_along_the_hard_edge() {
         assert!(t < 0.8 * t_rest, "sense {sense}: {t} vs at rest {t_rest}");
     }
 }
+
+#[test]
+fn a_hard_cone_across_the_exit_path_blocks_it_though_not_near() {
+    // b 20 mrad inside a timed cone about z, at rest: the exit travels 20 mrad. A hard cone whose edge
+    // is 15 mrad beyond b on that side is farther than its near distance at rest (5 follow margins,
+    // 7.5 mrad) but lies across the exit; one 40 mrad beyond does not
+    let half: f64 = 0.3;
+    let th = half - 0.02;
+    let b = from_z(th);
+    let timed = geo(Vec3::z(), b, half);
+    let s = at_rest(Rot::identity(), Vec3::zeros());
+    let e = timed.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
+    let across = geo(from_z(th + 0.015 + 0.2), b, 0.2);
+    let cx = ctx_of(&[(timed, 60.0), (across, 0.0)]);
+    let eh = across.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
+    assert!(eh.theta - 0.2 > near_distance(&cx, &eh, &Vec3::zeros()));
+    assert!(cx.exit_share(&cx.active[0], &e, &s) < EXIT_BLOCKED);
+    let beyond = geo(from_z(th + 0.04 + 0.2), b, 0.2);
+    let cf = ctx_of(&[(timed, 60.0), (beyond, 0.0)]);
+    assert_eq!(cf.exit_share(&cf.active[0], &e, &s), 1.0);
+}
