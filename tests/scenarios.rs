@@ -276,8 +276,10 @@ fn fixed_campaign_findings_hold() {
         "case-001593",
         "case-001747",
         "case-002138",
+        "case-004921",
         "case-005857",
         "case-007353",
+        "case-008178",
     ] {
         let path = root()
             .join("tests/data/campaign_findings")
