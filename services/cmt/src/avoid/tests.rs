@@ -623,16 +623,23 @@ proptest! {
     }
 }
 
-#[test]
-fn timed_exit_toward_a_near_hard_cone_is_blocked() {
-    // b 20 mrad inside a timed cone about z, at rest: its exit (about λ) moves b away from z; a hard cone
-    // placed on that side, 5 mrad beyond b's exit point, makes the exit close on it
+/// b 20 mrad inside a 0.3 rad timed cone about z, at rest (identity attitude): the half-angle, b's
+/// separation, b, the cone, the state and the cone evaluated there.
+fn twenty_mrad_inside_at_rest() -> (f64, f64, Vec3, Geo, PathState, Eval) {
     let half: f64 = 0.3;
     let th = half - 0.02;
     let b = from_z(th);
     let timed = geo(Vec3::z(), b, half);
     let s = at_rest(Rot::identity(), Vec3::zeros());
     let e = timed.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
+    (half, th, b, timed, s, e)
+}
+
+#[test]
+fn timed_exit_toward_a_near_hard_cone_is_blocked() {
+    // b 20 mrad inside a timed cone about z, at rest: its exit (about λ) moves b away from z; a hard cone
+    // placed on that side, 5 mrad beyond b's exit point, makes the exit close on it
+    let (half, th, b, timed, s, e) = twenty_mrad_inside_at_rest();
     let alone = ctx_of(&[(timed, 60.0)]);
     let t_free = alone.exit_time(&alone.active[0], &e, &s);
     assert!(t_free.is_finite() && t_free > 0.0, "{t_free}");
@@ -701,12 +708,7 @@ fn a_hard_cone_across_the_exit_path_blocks_it_though_not_near() {
     // b 20 mrad inside a timed cone about z, at rest: the exit travels 20 mrad. A hard cone whose edge
     // is 15 mrad beyond b on that side is farther than its near distance at rest (5 follow margins,
     // 7.5 mrad) but lies across the exit; one 40 mrad beyond does not
-    let half: f64 = 0.3;
-    let th = half - 0.02;
-    let b = from_z(th);
-    let timed = geo(Vec3::z(), b, half);
-    let s = at_rest(Rot::identity(), Vec3::zeros());
-    let e = timed.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
+    let (_, th, b, timed, s, e) = twenty_mrad_inside_at_rest();
     let across = geo(from_z(th + 0.015 + 0.2), b, 0.2);
     let cx = ctx_of(&[(timed, 60.0), (across, 0.0)]);
     let eh = across.eval(&Rot::identity(), &Vec3::zeros(), 0.0);
