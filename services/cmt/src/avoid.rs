@@ -424,17 +424,17 @@ impl Ctx {
     /// acceleration and the rate limit along that step. `+∞` when no path leaves within
     /// [`SLIDE_MAX_STEPS`] steps.
     fn slide_exit_time(&self, c: &Active, s: &PathState) -> f64 {
-        let (first, t) = self.slide_dir(c, &s.r, s.tau, None);
+        let (along, t) = self.slide_dir(c, &s.r, s.tau, None);
         let mut starts: HVec<Vec3, 3> = [t, -t].into_iter().collect();
-        if let Slide::Along(u) = first {
+        if let Some(u) = along {
             let _ = starts.push(u);
         }
+        let alpha = self.alpha_min * DECEL_SAFETY;
         let mut best = f64::INFINITY;
         for u0 in starts {
             let Some(dist) = self.slide_length(c, s, u0) else {
                 continue;
             };
-            let alpha = self.alpha_min * DECEL_SAFETY;
             let w_max = self.rate.max_along(&u0);
             let v0 = s.w.dot(&u0);
             let t = if v0 >= 0.0 {
@@ -458,14 +458,8 @@ impl Ctx {
                 // never back along the path: where the exit axis turns back, go on about the blocking
                 // cone in the sense already taken
                 u = match self.slide_dir(c, &r, s.tau, Some(u)) {
-                    (Slide::Along(d), t) => {
-                        if d.dot(&u) < 0.0 {
-                            t
-                        } else {
-                            d
-                        }
-                    }
-                    (Slide::Around(d), _) => d,
+                    (Some(d), _) if d.dot(&u) >= 0.0 => d,
+                    (_, around) => around,
                 };
             }
             r *= exp_rot(&(u * SLIDE_STEP));
@@ -485,9 +479,10 @@ impl Ctx {
     }
 
     /// One step's direction of the slide out of timed cone `c` at attitude `r` (see
-    /// [`Ctx::slide_exit_time`]); `prev` (the last step) picks the sense about a blocking cone's
-    /// celestial vector.
-    fn slide_dir(&self, c: &Active, r: &Rot, tau: f64, prev: Option<Vec3>) -> (Slide, Vec3) {
+    /// [`Ctx::slide_exit_time`]): along what is left of the exit axis (`None` where less than
+    /// [`EXIT_BLOCKED`] is), and about the nearest blocking cone's celestial vector; `prev` (the last
+    /// step) picks the sense of the latter.
+    fn slide_dir(&self, c: &Active, r: &Rot, tau: f64, prev: Option<Vec3>) -> (Option<Vec3>, Vec3) {
         let zero = Vec3::zeros();
         let e = c.geo.eval(r, &zero, tau);
         let mut d = e.lambda;
@@ -517,12 +512,8 @@ impl Ctx {
             Some(p) if p.dot(&t) < 0.0 => -t,
             _ => t,
         };
-        let around = (t + push).normalize();
-        if d.norm() >= EXIT_BLOCKED {
-            (Slide::Along((d.normalize() + push).normalize()), around)
-        } else {
-            (Slide::Around(around), around)
-        }
+        let along = (d.norm() >= EXIT_BLOCKED).then(|| (d.normalize() + push).normalize());
+        (along, (t + push).normalize())
     }
 
     /// Constraints in imminent violation at a state (the escape test of SPEC §5.3): timed cones that could
@@ -653,13 +644,6 @@ pub const SLIDE_STEP: f64 = 0.01;
 pub const SLIDE_MAX_STEPS: usize = 150;
 /// A hard cone within this distance of its keep margin shapes the slide path, rad.
 pub const SLIDE_NEAR: f64 = 0.01;
-
-/// First step of a slide path: along what is left of the exit axis, or about a blocking cone's
-/// celestial vector (either sense) where nothing is left.
-enum Slide {
-    Along(Vec3),
-    Around(Vec3),
-}
 
 /// Step of [`Ctx::escape_rollout`], s.
 pub const ROLLOUT_DT: f64 = 1.0;
