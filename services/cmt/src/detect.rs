@@ -958,6 +958,17 @@ impl Detection {
 }
 
 impl Detection {
+    /// This cycle's hard AVOID constraints whose vectors IVP knows: (slot, geometry).
+    fn hard_cones<'a>(&'a self, evals: &'a [ConsEval]) -> impl Iterator<Item = (usize, Geo)> + 'a {
+        self.table
+            .slots()
+            .iter()
+            .zip(evals)
+            .enumerate()
+            .filter(|(_, (slot, _))| slot.c.ctype == ConstraintType::Avoid && !slot.c.is_timed())
+            .filter_map(|(i, (_, ev))| ev.geo.map(|g| (i, g)))
+    }
+
     /// The hard AVOID cones (bit i: slot i) whose imminence only shows jointly ([design]): at the end of
     /// ACM's 4 s path, the joint escape of [`Ctx::escape_plan`] over the near hard cones would not stop
     /// outside all of them with the keep and follow margins to spare ([`Ctx::jointly_unsaved`]).
@@ -971,13 +982,10 @@ impl Detection {
         rate: Ellipsoid,
         accel: Ellipsoid,
     ) -> u32 {
-        let mut active: HVec<Active, MAX_CONSTRAINTS> = HVec::new();
-        for (i, (slot, ev)) in self.table.slots().iter().zip(evals).enumerate() {
-            let c = &slot.c;
-            if let (Some(geo), ConstraintType::Avoid, false) = (ev.geo, c.ctype, c.is_timed()) {
-                let _ = active.push(Active::hard(i, geo));
-            }
-        }
+        let active: HVec<Active, MAX_CONSTRAINTS> = self
+            .hard_cones(evals)
+            .map(|(i, g)| Active::hard(i, g))
+            .collect();
         if active.len() < 2 {
             return 0;
         }
@@ -993,21 +1001,11 @@ impl Detection {
             .iter()
             .fold(0, |m, &j| m | 1 << ctx.active[j].idx)
     }
-}
 
-/// ACM's path sampled at 0, L/4, …, L with its constant acceleration (SPEC §4.1).
-impl Detection {
     /// Would a re-engagement right after a merge still stop outside every hard AVOID cone? See
-    /// [`coast_clear`]; the cones are this cycle's hard AVOID constraints whose vectors IVP knows.
+    /// [`coast_clear`].
     fn merge_coast_clear(&self, evals: &[ConsEval], acm: &AttitudeState, alpha_min: f64) -> bool {
-        let hard: HVec<Geo, MAX_CONSTRAINTS> = self
-            .table
-            .slots()
-            .iter()
-            .zip(evals)
-            .filter(|(slot, _)| slot.c.ctype == ConstraintType::Avoid && !slot.c.is_timed())
-            .filter_map(|(_, ev)| ev.geo)
-            .collect();
+        let hard: HVec<Geo, MAX_CONSTRAINTS> = self.hard_cones(evals).map(|(_, g)| g).collect();
         let margin = self.params.keep_margin + self.params.follow_margin;
         coast_clear(&hard, acm, alpha_min, margin)
     }
@@ -1045,6 +1043,7 @@ const COAST_SAMPLE_S: f64 = 0.5;
 /// [`coast_clear`]): up to one avoidance period waiting for the next request, one for the result.
 pub const MERGE_COAST_S: f64 = 2.0 * ipc_types::AVOID_PERIOD_S;
 
+/// ACM's path sampled at 0, L/4, …, L with its constant acceleration (SPEC §4.1).
 fn acm_samples(acm: &AttitudeState, lookahead: f64) -> [(Rot, Vec3); 5] {
     let mut r = rot(&acm.q);
     let mut w = v3(&acm.w);
