@@ -358,10 +358,11 @@ impl Ctx {
         let mut s = *start;
         for _ in 0..AVOID_PERIOD_CYCLES {
             s = self.step(&s, a);
-            let hit = self.active.iter().any(|c| {
-                !c.timed && c.geo.theta(&s.r, s.tau) < c.geo.half_angle + self.p.keep_margin
-            });
-            if hit {
+            if self
+                .active
+                .iter()
+                .any(|c| !c.timed && !self.ok(c, &s, false))
+            {
                 return false;
             }
         }
