@@ -41,7 +41,10 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use cmt_core::avoid::avoid;
-use cmt_core::workload::{all_candidates_request, cases, classify, NS};
+use cmt_core::workload::{
+    all_candidates_request, cases, classify, record, timed_lens, ConstRate, NS,
+};
+use cmt_math::{Rot, Vec3};
 use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion};
 
 // ---------------------------------------------------------------------------------------------------
@@ -150,6 +153,31 @@ fn benches(c: &mut Criterion) {
         }
         g.finish();
     }
+
+    // detection while ACM's path is in a timed cone whose exit a hard cone blocks: the escape rollout
+    // from ACM's 4 s state runs every cycle
+    let (world, entries) = timed_lens();
+    let acm = ConstRate::new(Rot::identity(), Vec3::new(0.0, 0.0, 0.006), u64::MAX);
+    let lens = record(&world, &entries, &acm, 8 * 60).engaged;
+    assert!(lens.len() >= 64, "only {} engaged cycles", lens.len());
+    let mut g = c.benchmark_group("detect_timed_rollout");
+    let mut i = 0usize;
+    g.bench_function(BenchmarkId::from_parameter(2), |b| {
+        b.iter_batched_ref(
+            || {
+                let s = lens[i % lens.len()].clone();
+                i += 1;
+                s
+            },
+            |s| {
+                let o = s.step();
+                black_box(&o);
+                o.cmd
+            },
+            batch,
+        )
+    });
+    g.finish();
 
     let mut g = c.benchmark_group("avoid_engaged");
     for cs in &cases {

@@ -366,7 +366,7 @@ impl Ctx {
                 return false;
             }
         }
-        self.escape_rollout(&s).is_none()
+        self.escape_rollout(&s, 0.0).is_none()
     }
 
     /// The time a timed cone's body vector would still spend inside it (SPEC §4.2 estimate) at state
@@ -576,51 +576,62 @@ impl Ctx {
         if let Some(&j) = self.imminent(&s).first() {
             return Err(j);
         }
-        if let Some(j) = self.escape_rollout(&s) {
+        if let Some(j) = self.escape_rollout(&s, ACCEPT_MARGIN) {
             return Err(j);
         }
         Ok(s)
     }
 
+    /// What keeps [`Ctx::escape_rollout`] going at `p`: `None` when no cone is closing within its near
+    /// distance and no timed cone is occupied; otherwise the timed cones (indices in `active`) its
+    /// escape is planned for — those occupied or closing within their near distance.
+    fn rollout_set(&self, p: &PathState) -> Option<HVec<usize, MAX_CONSTRAINTS>> {
+        let mut timed: HVec<usize, MAX_CONSTRAINTS> = HVec::new();
+        let mut busy = false;
+        for (j, c) in self.active.iter().enumerate() {
+            let e = c.geo.eval(&p.r, &p.w, p.tau);
+            let d = e.theta - c.geo.half_angle;
+            let closing = e.closing > 0.0 && d < near_distance(self, &e, &p.w);
+            if c.timed && (d < 0.0 || closing) {
+                let _ = timed.push(j);
+            }
+            busy |= d < 0.0 && c.timed || closing;
+        }
+        busy.then_some(timed)
+    }
+
+    /// The command [`Ctx::escape_rollout`] holds over an avoidance cycle from `p`: the joint escape of
+    /// [`Ctx::escape_plan`] over the near hard cones and the timed cones `timed`, or, with nothing to
+    /// escape, the brake that nulls the rate.
+    fn rollout_accel(&self, p: &PathState, timed: &[usize]) -> Vec3 {
+        let (a, _) = self.escape_plan(p, timed);
+        if a.norm() > 0.0 {
+            a
+        } else {
+            self.accel.limit(&(-p.w / AVOID_PERIOD_S))
+        }
+    }
+
     /// Verify by propagation that an escape started at `s` works ([design]): the joint escape of
-    /// [`Ctx::escape_plan`] (over the near hard cones and the timed cones the body vector is in) is
-    /// re-planned every avoidance cycle and held in between, stepped at [`ROLLOUT_DT`], until no hard
-    /// cone is closing within its near distance and no timed cone is occupied, for at most
-    /// [`ROLLOUT_HORIZON_S`]. Returns the index (in `active`) of the first constraint it fails: a hard
-    /// cone entered, or a timed cone whose accumulator passes its limit less `timed_margin_s`.
-    fn escape_rollout(&self, s: &PathState) -> Option<usize> {
+    /// [`Ctx::escape_plan`] (over the near hard cones and the timed cones the body vector is in or
+    /// closing on within their near distance) is re-planned every avoidance cycle and held in between,
+    /// stepped at [`ROLLOUT_DT`], until no cone is closing within its near distance and no timed cone is
+    /// occupied ([`Ctx::rollout_set`]), for at most [`ROLLOUT_HORIZON_S`]. Returns the index (in
+    /// `active`) of the first constraint it fails: a hard cone entered (closer than `keep_margin`), or a
+    /// timed cone whose accumulator passes its limit less the share `spare` of it and `timed_margin_s`.
+    pub(crate) fn escape_rollout(&self, s: &PathState, spare: f64) -> Option<usize> {
         let mut p = *s;
         let mut t = 0.0;
         let steps = (AVOID_PERIOD_S / ROLLOUT_DT).round() as usize;
         while t < ROLLOUT_HORIZON_S {
-            let mut inside: HVec<usize, MAX_CONSTRAINTS> = HVec::new();
-            let mut busy = false;
-            for (j, c) in self.active.iter().enumerate() {
-                let e = c.geo.eval(&p.r, &p.w, p.tau);
-                let d = e.theta - c.geo.half_angle;
-                if c.timed {
-                    if d < 0.0 {
-                        let _ = inside.push(j);
-                        busy = true;
-                    }
-                } else if e.closing > 0.0 && d < near_distance(self, &e, &p.w) {
-                    busy = true;
-                }
-            }
-            if !busy {
-                return None;
-            }
-            let (a, _) = self.escape_plan(&p, &inside);
-            let a = if a.norm() > 0.0 {
-                a
-            } else {
-                self.accel.limit(&(-p.w / AVOID_PERIOD_S))
-            };
+            // nothing left to escape: the escape worked (`None`)
+            let inside = self.rollout_set(&p)?;
+            let a = self.rollout_accel(&p, &inside);
             for _ in 0..steps {
                 p = self.step_by(&p, &a, ROLLOUT_DT);
                 for (j, c) in self.active.iter().enumerate() {
                     let bad = if c.timed {
-                        p.tacc[c.idx] > c.max_time - self.p.timed_margin_s
+                        p.tacc[c.idx] > c.max_time * (1.0 - spare) - self.p.timed_margin_s
                     } else {
                         c.geo.theta(&p.r, p.tau) < c.geo.half_angle + self.p.keep_margin
                     };
@@ -645,6 +656,10 @@ pub const SLIDE_STEP: f64 = 0.01;
 pub const SLIDE_MAX_STEPS: usize = 150;
 /// A hard cone within this distance of its keep margin shapes the slide path, rad.
 pub const SLIDE_NEAR: f64 = 0.01;
+
+/// Share of each timed cone's limit the escape rollout from a Clear or Circulate candidate's end must
+/// leave unused for the candidate to be accepted (see `Ctx::check`).
+pub const ACCEPT_MARGIN: f64 = 0.1;
 
 /// Step of [`Ctx::escape_rollout`], s.
 pub const ROLLOUT_DT: f64 = 1.0;
@@ -896,7 +911,12 @@ pub fn avoid(req: &AvoidRequest, seq: u64) -> AvoidResult {
 /// How close to a cone edge a constraint starts to shape the path: the stopping distance at the current
 /// closing rate, plus two cycles of travel at the current rate, plus a few follow margins.
 fn near_distance(ctx: &Ctx, e: &Eval, w: &Vec3) -> f64 {
-    e.stopping(ctx.alpha_min) + 2.0 * AVOID_PERIOD_S * w.norm() + 5.0 * ctx.p.follow_margin
+    near_distance_at(ctx.alpha_min, ctx.p.follow_margin, e, w)
+}
+
+/// [`near_distance`] from its parts: the smallest acceleration and the follow margin.
+pub(crate) fn near_distance_at(alpha_min: f64, follow_margin: f64, e: &Eval, w: &Vec3) -> f64 {
+    e.stopping(alpha_min) + 2.0 * AVOID_PERIOD_S * w.norm() + 5.0 * follow_margin
 }
 
 /// Plan one cycle; `None` if the request is unusable.

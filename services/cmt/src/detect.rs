@@ -13,9 +13,9 @@
 //! 6. the command is formed; CMT-attitude accumulators and separations are updated;
 //! 7. every 16th cycle while engaged, an avoidance request is released, its result due at `k + 16`.
 
-use crate::avoid::{accumulate, Active, Ctx, PathState};
+use crate::avoid::{accumulate, near_distance_at, Active, Ctx, PathState};
 use crate::geom::{exit_time, Geo};
-use crate::table::{set_param, validate_ellipsoids, Table, TableError};
+use crate::table::{set_param, validate_ellipsoids, Slot, Table, TableError};
 use cmt_math::{
     arr, attitude_angle, propagate_n, quat, rot, step_limited, v3, Ellipsoid, Rot, Vec3,
 };
@@ -494,6 +494,8 @@ impl Detection {
             }
         }
         let joint = self.joint_imminent(&evals, samples[samples.len() - 1], rate_e, accel_e);
+        let timed_roll =
+            self.timed_rollout_imminent(&evals, samples[samples.len() - 1], rate_e, accel_e);
         for (i, slot) in self.table.slots_mut().iter_mut().enumerate() {
             let c = slot.c;
             let Some(geo) = evals[i].geo else {
@@ -531,7 +533,8 @@ impl Detection {
                     e_l.effective_decel(alpha_min),
                     e_l.exit_rate(&rate_e),
                 );
-                t_out > 0.0 && t_out > c.max_time - slot.rt.tacc_pred - timed_margin
+                (t_out > 0.0 && t_out > c.max_time - slot.rt.tacc_pred - timed_margin)
+                    || timed_roll & (1 << i) != 0
             };
             if imminent && !slot.rt.imminent {
                 let (sev, kind) = if c.ctype == ConstraintType::Avoid {
@@ -1000,6 +1003,59 @@ impl Detection {
         ctx.jointly_unsaved(&s, margin)
             .iter()
             .fold(0, |m, &j| m | 1 << ctx.active[j].idx)
+    }
+
+    /// The timed AVOID cones (bit i: slot i) whose limit an escape started at the end of ACM's 4 s path
+    /// would not keep ([design]): when ACM's state there is inside a timed cone, or closing on one within
+    /// its near distance, the escape of [`Ctx::escape_rollout`] is followed from it (over every AVOID
+    /// cone, with the accumulators predicted on ACM's path as of the previous cycle) and the timed cone
+    /// it fails is imminent. The closed-form estimate of SPEC §4.2 knows neither the hard cones that
+    /// slow the exit nor the time it takes to turn the rate round; campaign case 766 (RWA) engaged with
+    /// ACM's 4 s state already inside a timed cone whose exit a hard cone blocked, and spent 130 s of 85
+    /// inside.
+    fn timed_rollout_imminent(
+        &self,
+        evals: &[ConsEval],
+        (r, w): (Rot, Vec3),
+        rate: Ellipsoid,
+        accel: Ellipsoid,
+    ) -> u32 {
+        let tau = self.params.lookahead_s;
+        let avoid = |slot: &&Slot| slot.c.ctype == ConstraintType::Avoid;
+        // the cheap test first: is any timed cone occupied or closed on within its near distance?
+        let alpha_min = accel.min_axis();
+        let engaged = self.table.slots().iter().zip(evals).any(|(slot, ev)| {
+            let (true, true, Some(geo)) = (avoid(&slot), slot.c.is_timed(), ev.geo) else {
+                return false;
+            };
+            let e = geo.eval(&r, &w, tau);
+            let d = e.theta - geo.half_angle;
+            let near = near_distance_at(alpha_min, self.params.follow_margin, &e, &w);
+            d < 0.0 || (e.closing > 0.0 && d < near)
+        });
+        if !engaged {
+            return 0;
+        }
+        let mut active: HVec<Active, MAX_CONSTRAINTS> = HVec::new();
+        let mut tacc = [0.0; MAX_CONSTRAINTS];
+        for (i, (slot, ev)) in self.table.slots().iter().zip(evals).enumerate() {
+            let (true, Some(geo)) = (avoid(&slot), ev.geo) else {
+                continue;
+            };
+            tacc[i] = slot.rt.tacc_pred;
+            let _ = active.push(Active {
+                timed: slot.c.is_timed(),
+                max_time: slot.c.max_time,
+                decay: slot.c.decay_rate,
+                ..Active::hard(i, geo)
+            });
+        }
+        let ctx = Ctx::new(active, rate, accel, self.params);
+        let s = PathState { r, w, tau, tacc };
+        match ctx.escape_rollout(&s, 0.0) {
+            Some(j) if ctx.active[j].timed => 1 << ctx.active[j].idx,
+            _ => 0,
+        }
     }
 
     /// Would a re-engagement right after a merge still stop outside every hard AVOID cone? See

@@ -103,6 +103,10 @@ pub struct ConstRate {
 }
 
 impl ConstRate {
+    pub fn new(r0: Rot, w: Vec3, k_stop: u64) -> ConstRate {
+        ConstRate { r0, w, k_stop }
+    }
+
     pub fn at(&self, k: u64) -> AcmCommand {
         let t = k.min(self.k_stop) as f64 * DETECT_PERIOD_S;
         let w = if k >= self.k_stop {
@@ -209,6 +213,53 @@ pub fn geometry() -> (World, Vec<ConstraintEntry>) {
             break;
         }
     }
+    (world, entries)
+}
+
+/// A timed cone whose exit a hard cone blocks: body vector X = x̂ 4 mrad outside hard cone KH (0.5 rad
+/// about inertial z), and timed cone KT (0.3 rad, 60 s, R = 1) overlapping it, centred 0.75 rad from z,
+/// its edge 10 mrad ahead of X along X's path when the spacecraft turns about +z (which keeps KH's
+/// separation). Braking short of KT's centre leaves X inside KT, and the way out along KT's escape axis
+/// leads into KH. Entries: [KH, KT].
+pub fn timed_lens() -> (World, Vec<ConstraintEntry>) {
+    let th_b: f64 = 0.504;
+    let half_t: f64 = 0.3;
+    let colat_t: f64 = 0.75;
+    let b = Vec3::new(th_b.sin(), 0.0, th_b.cos());
+    let ahead = 0.01 / th_b.sin();
+    let p = Vec3::new(
+        th_b.sin() * ahead.cos(),
+        th_b.sin() * ahead.sin(),
+        th_b.cos(),
+    );
+    let axis = |phi: f64| {
+        Vec3::new(
+            colat_t.sin() * phi.cos(),
+            colat_t.sin() * phi.sin(),
+            colat_t.cos(),
+        )
+    };
+    // KT's azimuth that puts p on its edge with the cone beyond p (bisection on the separation)
+    let (mut lo, mut hi) = (ahead, ahead + 1.0);
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if p.dot(&axis(mid)).acos() < half_t {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let world = World {
+        inertial: vec![
+            ("H".into(), Vec3::z(), Vec3::zeros()),
+            ("T".into(), axis(lo), Vec3::zeros()),
+        ],
+        body: vec![("X".into(), b)],
+    };
+    let entries = vec![
+        entry("KH", "H", "X", 0.5f64.to_degrees(), 0.0, 0.0),
+        entry("KT", "T", "X", half_t.to_degrees(), 60.0, 1.0),
+    ];
     (world, entries)
 }
 

@@ -604,3 +604,41 @@ fn a_fast_approach_to_a_narrow_corridor_is_imminent_for_both_cones() {
     );
     assert_eq!(r.rows[0].imminent_mask, 0);
 }
+
+#[test]
+fn a_timed_cone_whose_exit_a_hard_cone_blocks_is_imminent_sooner() {
+    // `workload::timed_lens`: x̂ 4 mrad outside a hard cone, ACM turning along that cone's edge into a
+    // timed cone that overlaps it, 10 mrad ahead. The closed-form estimate (SPEC §4.2) sees the timed
+    // cone alone and lets ACM go on; the escape rollout from ACM's 4 s state sees the crawl along the
+    // hard edge that leaving takes, and declares the timed cone imminent
+    let (world, entries) = cmt_core::workload::timed_lens();
+    let mask = |w: f64, entries: &[ConstraintEntry]| {
+        let acm = ConstRate {
+            r0: exp_rot(&Vec3::zeros()),
+            w: Vec3::new(0.0, 0.0, w),
+        };
+        run(
+            &world,
+            entries,
+            limits_rcs(),
+            CmtParams::default(),
+            &|k| acm.at(k),
+            1,
+        )
+        .rows[0]
+            .imminent_mask
+    };
+    // 6 mrad/s: 24 mrad in 4 s, the edge passed
+    assert_eq!(
+        mask(0.006, &entries[1..]),
+        0,
+        "alone, the pass-through fits in 60 s"
+    );
+    assert_eq!(
+        mask(0.006, &entries),
+        0b10,
+        "with the hard cone it does not"
+    );
+    // 2 mrad/s: stops short of the timed cone
+    assert_eq!(mask(0.002, &entries), 0);
+}

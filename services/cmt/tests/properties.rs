@@ -30,7 +30,7 @@
 //! `p1_to_p4_hard_cones`, `…_one_body_vector`, `…_rotating_…` and `…_constant_rate_paths`,
 //! `p4_pass_through_*_within_120_deg_*`, `p6_detect_and_off_never_change_the_output`, and the
 //! `regression_*` replays of bugs these tests found and that are fixed. Ignored, with the reason:
-//! `p1_to_p4_timed_and_hard_cones` (0.4 % of its cases fail) and the full pass-through test, and one
+//! `p1_to_p4_timed_and_hard_cones` (0.2 % of its cases fail) and the full pass-through test, and one
 //! `known_failure_*` replay per open failure mechanism (run them with `--ignored`). The `survey` tool
 //! measures a class's failure rate over deterministic seeds.
 
@@ -755,8 +755,8 @@ fn p1_to_p4_hard_cones_one_body_vector() {
 }
 
 #[test]
-#[ignore = "known failures: timed cone overrun / hard cone entered when a timed cone's exit conflicts \
-            with another cone (known_failure_timed_*)"]
+#[ignore = "known failure (~0.2 % of cases, see the survey): a timed cone overrun by up to 0.14 s \
+            where timed and hard cones share a body vector"]
 fn p1_to_p4_timed_and_hard_cones() {
     properties_1_to_4("timed and hard cones", Class::Timed, 500, 0.2);
 }
@@ -1049,24 +1049,24 @@ fn regression_joint_escape_one_body() {
     replay(16_117_821_556_387_767_914, Class::OneBody, None).unwrap();
 }
 
-/// Open: timed cone K0 (T = 53.6 s) overlapping hard cone K1 on the same body vector. Circulation around
-/// K1 enters K0 (allowed: the 1-D exit estimate says it can leave in time), but the exit along K0's λ is
-/// blocked by K1; the two escape axes cancel and the body vector stayed 150 mrad inside K0 until the
-/// accumulator passed T (t ≈ 374 s) and beyond. With the escape judged by propagation it leaves, 0.15 s
-/// over T.
+/// Fixed: timed cone K0 (T = 53.6 s) overlapping hard cone K1 on the same body vector. Circulation
+/// around K1 entered K0 (allowed: the 1-D exit estimate said it could leave in time), but the exit along
+/// K0's λ is blocked by K1; the two escape axes cancel and the body vector stayed 150 mrad inside K0
+/// until the accumulator passed T (t ≈ 374 s) and beyond. With the escape judged by propagation it left
+/// 0.15 s over T; with the escape rollout following timed cones it closes on, and the acceptance margin
+/// of Clear and Circulate, it keeps T.
 #[test]
-#[ignore = "open: timed cone exit blocked by a hard cone (accumulator exceeds T by 0.15 s)"]
-fn known_failure_timed_exit_blocked_by_hard_cone() {
+fn regression_timed_exit_blocked_by_hard_cone() {
     replay(411_152_585_866_524_752, Class::Timed, Some(&[0, 1])).unwrap();
 }
 
-/// Open: ACM's own path runs through timed cone K1 (legal: it leaves in time) and then towards hard cone
-/// K0 on another body vector; avoidance engages with 12 s of K1's budget left. The escape weights K1
-/// (inside: weight 1/(1e-4)²) over K0, decelerated K0 at half the available rate, overran K1 by 1 s and
-/// entered K0 by 6.8 mrad. With the escape judged by propagation K0 is kept and K1 is 0.23 s over T.
+/// Fixed: ACM's own path runs through timed cone K1 (legal: it leaves in time) and then towards hard
+/// cone K0 on another body vector; avoidance engaged with 12 s of K1's budget left. The escape weighted
+/// K1 (inside: weight 1/(1e-4)²) over K0, decelerated K0 at half the available rate, overran K1 by 1 s
+/// and entered K0 by 6.8 mrad. With the escape judged by propagation K0 was kept and K1 0.23 s over T;
+/// with detection's timed rollout (ACM's path into K1 is imminent sooner) both are kept.
 #[test]
-#[ignore = "open: timed cone left 0.23 s late while a hard cone is kept"]
-fn known_failure_timed_escape_outweighs_hard_cone() {
+fn regression_timed_escape_outweighs_hard_cone() {
     replay(10_408_119_293_490_842_586, Class::Timed, None).unwrap();
 }
 

@@ -718,3 +718,44 @@ fn a_hard_cone_across_the_exit_path_blocks_it_though_not_near() {
     let cf = ctx_of(&[(timed, 60.0), (beyond, 0.0)]);
     assert_eq!(cf.exit_share(&cf.active[0], &e, &s), 1.0);
 }
+
+#[test]
+fn escape_rollout_follows_a_body_vector_into_a_timed_cone_it_cannot_stop_short_of() {
+    // 2 mrad outside a 0.4 rad timed cone, closing at 0.3 °/s with RCS (0.02 °/s²): braking goes ~39 mrad
+    // in and out again in about half a minute. The rollout must follow it though nothing is inside yet
+    // and no hard cone is near (it used to stop there and pass): a 10 s budget fails, 200 s keeps
+    let d2r = std::f64::consts::PI / 180.0;
+    let (g, s, _) = closing_case(0.4, 0.002, 0.3 * d2r);
+    let short = ctx_of(&[(g, 10.0)]);
+    assert_eq!(short.rollout_set(&s).as_deref(), Some(&[0][..]));
+    assert_eq!(short.escape_rollout(&s, 0.0), Some(0));
+    let long = ctx_of(&[(g, 200.0)]);
+    assert_eq!(long.escape_rollout(&s, 0.0), None);
+    // receding, the same cone keeps nothing going
+    let (_, away, _) = closing_case(0.4, 0.002, -0.3 * d2r);
+    assert!(short.rollout_set(&away).is_none());
+    assert_eq!(short.escape_rollout(&away, 0.0), None);
+}
+
+#[test]
+fn a_clear_or_circulate_command_must_leave_the_accept_margin_of_a_timed_cone_unused() {
+    // the same pass-through: the smallest budget the escape keeps is refused with the margin that
+    // Ctx::check asks of Clear and Circulate, and a budget ~ 1/(1 − ACCEPT_MARGIN) larger is not
+    let d2r = std::f64::consts::PI / 180.0;
+    let (g, s, _) = closing_case(0.4, 0.002, 0.3 * d2r);
+    let keeps = |t: f64, spare: f64| ctx_of(&[(g, t)]).escape_rollout(&s, spare).is_none();
+    let tmin = (1..=200)
+        .map(f64::from)
+        .find(|&t| keeps(t, 0.0))
+        .expect("some budget keeps");
+    assert!(tmin > 10.0, "{tmin}");
+    assert!(!keeps(tmin, ACCEPT_MARGIN));
+    assert!(keeps(
+        (tmin / (1.0 - ACCEPT_MARGIN)).ceil() + 1.0,
+        ACCEPT_MARGIN
+    ));
+    // the margin only ever asks for more
+    for t in (1..=200).map(f64::from) {
+        assert!(!keeps(t, ACCEPT_MARGIN) || keeps(t, 0.0), "{t}");
+    }
+}
