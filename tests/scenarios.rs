@@ -267,8 +267,12 @@ fn fixed_campaign_findings_hold() {
     for case in [
         "case-000001",
         "case-000004",
+        "case-000028",
+        "case-000104",
         "case-000134",
+        "case-000486",
         "case-000708",
+        "case-000766",
         "case-000805",
         "case-000816",
         "case-000828",
