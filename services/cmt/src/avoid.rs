@@ -263,8 +263,12 @@ impl Ctx {
         Judged { hard, timed }
     }
 
-    /// The escape, chosen by propagation ([design]): the joint escape of [`Ctx::escape_plan`] unless
-    /// [`Ctx::judge`] finds it short of a margin; then the best of a wider set of accelerations on the
+    /// The escape, chosen by propagation ([design]), the first of: the joint escape of
+    /// [`Ctx::escape_plan`] when its cycle and [`Ctx::escape_rollout`] from its end pass
+    /// ([`Ctx::rollout_ok`]) and its timed score is met; the rollout's own first command from `s`
+    /// (the joint escape over the timed cones it is in or closes on, [`Ctx::rollout_accel`]) when that
+    /// passes; the joint escape when [`Ctx::judge`] finds it meets both margins; otherwise the best of a
+    /// wider set of accelerations on the
     /// ellipsoid — that escape, the brake against the rate, each near constraint's escape axis (timed
     /// cones included), the pairwise sums of the [`ESCAPE_PAIRS`] nearest axes, each axis with the
     /// brake, the push along the rate (through a timed cone rather than back), coasting, sliding along
@@ -274,7 +278,15 @@ impl Ctx {
     fn escape_search(&self, s: &PathState, extra: &[usize], tried: &[Vec3]) -> Vec3 {
         let base = escape_accel(self, s, extra);
         let j0 = self.judge(s, &base);
-        if j0.feasible() || (j0.timed >= 0.0 && self.rollout_ok(s, &base)) {
+        if j0.timed >= 0.0 && self.rollout_ok(s, &base) {
+            return base;
+        }
+        // the escape the rollout follows from here, when it is verified
+        let first = self.rollout_accel(s, &self.rollout_set(s).unwrap_or_default());
+        if first != base && self.rollout_ok(s, &first) {
+            return first;
+        }
+        if j0.feasible() {
             return base;
         }
         // the near constraints' escape axes, nearest edge first

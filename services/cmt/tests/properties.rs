@@ -27,10 +27,10 @@
 //! 6. an extra DETECT or OFF constraint (a cone right on ACM's path) leaves every command bit-identical.
 //!
 //! Run by default: `p1_to_p4_single_cone` (one cone of any kind), the multi-constraint generators
-//! `p1_to_p4_hard_cones`, `…_one_body_vector`, `…_rotating_…` and `…_constant_rate_paths`,
-//! `p4_pass_through_*_within_120_deg_*`, `p6_detect_and_off_never_change_the_output`, and the
-//! `regression_*` replays of bugs these tests found and that are fixed. Ignored, with the reason:
-//! `p1_to_p4_timed_and_hard_cones` (0.2 % of its cases fail) and the full pass-through test, and one
+//! `p1_to_p4_hard_cones`, `…_timed_and_hard_cones`, `…_one_body_vector`, `…_rotating_…` and
+//! `…_constant_rate_paths`, `p4_pass_through_*_within_120_deg_*`,
+//! `p6_detect_and_off_never_change_the_output`, and the `regression_*` replays of bugs these tests
+//! found and that are fixed. Ignored, with the reason: the full pass-through test, and one
 //! `known_failure_*` replay per open failure mechanism (run them with `--ignored`). The `survey` tool
 //! measures a class's failure rate over deterministic seeds.
 
@@ -755,8 +755,6 @@ fn p1_to_p4_hard_cones_one_body_vector() {
 }
 
 #[test]
-#[ignore = "known failure (~0.2 % of cases, see the survey): a timed cone overrun by up to 0.14 s \
-            where timed and hard cones share a body vector"]
 fn p1_to_p4_timed_and_hard_cones() {
     properties_1_to_4("timed and hard cones", Class::Timed, 500, 0.2);
 }

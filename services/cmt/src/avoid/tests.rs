@@ -581,8 +581,9 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
 
     /// Over random geometry (1–4 cones, hard or timed, on one or two body vectors) and random states:
-    /// the search's choice lies in the acceleration ellipsoid, is the static joint escape whenever that
-    /// one meets both scores, and otherwise ranks no lower than it.
+    /// the search's choice lies in the acceleration ellipsoid; it is verified by the rollout whenever
+    /// the static joint escape or the rollout's own first command is; otherwise it is the static joint
+    /// escape whenever that one meets both scores, and else ranks no lower than it.
     #[test]
     fn escape_search_never_ranks_below_the_static_escape(
         n in 1usize..5,
@@ -615,7 +616,13 @@ proptest! {
         let chosen = ctx.escape_search(&s, &extra, &[]);
         let jc = ctx.judge(&s, &chosen);
         prop_assert!(ctx.accel.norm(&chosen) <= 1.0 + 1e-9, "{:?}", chosen);
-        if jb.feasible() {
+        let first = ctx.rollout_accel(&s, &ctx.rollout_set(&s).unwrap_or_default());
+        let verified = |a: &Vec3| ctx.rollout_ok(&s, a);
+        if jb.timed >= 0.0 && verified(&base) {
+            prop_assert_eq!(chosen, base);
+        } else if first != base && verified(&first) {
+            prop_assert_eq!(chosen, first);
+        } else if jb.feasible() {
             prop_assert_eq!(chosen, base);
         } else {
             prop_assert!(jc.rank() >= jb.rank(), "{:?} below {:?}", jc, jb);
