@@ -282,6 +282,7 @@ fn fixed_campaign_findings_hold() {
         "case-002138",
         "case-004921",
         "case-005857",
+        "case-005882",
         "case-007353",
         "case-008178",
     ] {
