@@ -280,6 +280,7 @@ fn fixed_campaign_findings_hold() {
         "case-001593",
         "case-001747",
         "case-002138",
+        "case-002968",
         "case-004921",
         "case-005857",
         "case-005882",

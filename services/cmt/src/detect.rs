@@ -494,8 +494,7 @@ impl Detection {
             }
         }
         let joint = self.joint_imminent(&evals, samples[samples.len() - 1], rate_e, accel_e);
-        let timed_roll =
-            self.timed_rollout_imminent(&evals, samples[samples.len() - 1], rate_e, accel_e);
+        let roll = self.rollout_imminent(&evals, samples[samples.len() - 1], rate_e, accel_e);
         for (i, slot) in self.table.slots_mut().iter_mut().enumerate() {
             let c = slot.c;
             let Some(geo) = evals[i].geo else {
@@ -518,6 +517,7 @@ impl Detection {
                 crossed
                     || e_l.theta < c.half_angle + e_l.stopping(alpha_min) + margin
                     || joint & (1 << i) != 0
+                    || roll & (1 << i) != 0
             } else {
                 slot.rt.tacc_pred = accumulate(
                     slot.rt.tacc_pred,
@@ -534,7 +534,7 @@ impl Detection {
                     e_l.exit_rate(&rate_e),
                 );
                 (t_out > 0.0 && t_out > c.max_time - slot.rt.tacc_pred - timed_margin)
-                    || timed_roll & (1 << i) != 0
+                    || roll & (1 << i) != 0
             };
             if imminent && !slot.rt.imminent {
                 let (sev, kind) = if c.ctype == ConstraintType::Avoid {
@@ -1005,15 +1005,19 @@ impl Detection {
             .fold(0, |m, &j| m | 1 << ctx.active[j].idx)
     }
 
-    /// The timed AVOID cones (bit i: slot i) whose limit an escape started at the end of ACM's 4 s path
-    /// would not keep ([design]): when ACM's state there is inside a timed cone, or closing on one within
-    /// its near distance, the escape of [`Ctx::escape_rollout`] is followed from it (over every AVOID
-    /// cone, with the accumulators predicted on ACM's path as of the previous cycle) and the timed cone
-    /// it fails is imminent. The closed-form estimate of SPEC §4.2 knows neither the hard cones that
-    /// slow the exit nor the time it takes to turn the rate round; campaign case 766 (RWA) engaged with
-    /// ACM's 4 s state already inside a timed cone whose exit a hard cone blocked, and spent 130 s of 85
-    /// inside.
-    fn timed_rollout_imminent(
+    /// The AVOID cones (bit i: slot i) an escape started at the end of ACM's 4 s path would not keep
+    /// ([design]): avoidance's escape of [`Ctx::escape_rollout`] is followed from ACM's state there (over
+    /// every AVOID cone, with the accumulators predicted on ACM's path as of the previous cycle) and
+    /// the cone it fails — a hard cone entered, a timed cone overrun — is imminent. It runs when that
+    /// state is inside a timed cone or closing on one within its near distance, or closing on a hard
+    /// cone within its near distance with another cone within reach (its near distance plus the
+    /// distance the rate takes to stop at the smallest acceleration); one cone alone is the closed-form
+    /// tests' case. The closed forms of SPEC §4 see one cone and a straight exit; they know neither the
+    /// cones that slow an exit or take a share of the escape nor the time it takes to turn the rate
+    /// round. Campaign case 766 (RWA) engaged with ACM's 4 s state already inside a timed cone whose exit
+    /// a hard cone blocked, and spent 130 s of 85 inside; case 2968 (RWA, two hard cones on two body
+    /// vectors) engaged 9.5 mrad from K1 and entered it by 4.75 mrad.
+    fn rollout_imminent(
         &self,
         evals: &[ConsEval],
         (r, w): (Rot, Vec3),
@@ -1024,16 +1028,25 @@ impl Detection {
         let avoid = |slot: &&Slot| slot.c.ctype == ConstraintType::Avoid;
         // the cheap test first: is any timed cone occupied or closed on within its near distance?
         let alpha_min = accel.min_axis();
-        let engaged = self.table.slots().iter().zip(evals).any(|(slot, ev)| {
-            let (true, true, Some(geo)) = (avoid(&slot), slot.c.is_timed(), ev.geo) else {
-                return false;
+        // how far any body vector can still travel while the rate is stopped
+        let reach = 0.5 * w.norm_squared() / alpha_min;
+        let (mut timed, mut closing, mut near) = (false, false, 0);
+        for (slot, ev) in self.table.slots().iter().zip(evals) {
+            let (true, Some(geo)) = (avoid(&slot), ev.geo) else {
+                continue;
             };
             let e = geo.eval(&r, &w, tau);
             let d = e.theta - geo.half_angle;
-            let near = near_distance_at(alpha_min, self.params.follow_margin, &e, &w);
-            d < 0.0 || (e.closing > 0.0 && d < near)
-        });
-        if !engaged {
+            let dn = near_distance_at(alpha_min, self.params.follow_margin, &e, &w);
+            let closes = e.closing > 0.0 && d < dn;
+            if slot.c.is_timed() {
+                timed |= d < 0.0 || closes;
+            } else {
+                closing |= closes;
+            }
+            near += (d < dn + reach) as usize;
+        }
+        if !(timed || (closing && near >= 2)) {
             return 0;
         }
         let mut active: HVec<Active, MAX_CONSTRAINTS> = HVec::new();
@@ -1053,7 +1066,7 @@ impl Detection {
         let ctx = Ctx::new(active, rate, accel, self.params);
         let s = PathState { r, w, tau, tacc };
         match ctx.escape_rollout(&s, 0.0) {
-            Some(j) if ctx.active[j].timed => 1 << ctx.active[j].idx,
+            Some(j) => 1 << ctx.active[j].idx,
             _ => 0,
         }
     }
