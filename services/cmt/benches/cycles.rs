@@ -45,7 +45,10 @@ use cmt_core::workload::{
     all_candidates_request, cases, classify, record, timed_lens, ConstRate, NS,
 };
 use cmt_math::{Rot, Vec3};
-use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion};
+use criterion::measurement::WallTime;
+use criterion::{
+    criterion_group, criterion_main, BatchSize, BenchmarkGroup, BenchmarkId, Criterion,
+};
 
 // ---------------------------------------------------------------------------------------------------
 
@@ -57,6 +60,27 @@ fn min_ns(f: &mut dyn FnMut(), reps: usize) -> f64 {
             t0.elapsed().as_nanos() as f64
         })
         .fold(f64::INFINITY, f64::min)
+}
+
+/// One detection cycle from each recorded snapshot in turn (a fresh clone per iteration), as benchmark
+/// `id` of group `g`.
+fn bench_snaps(g: &mut BenchmarkGroup<WallTime>, id: usize, snaps: &[Snap], batch: BatchSize) {
+    let mut i = 0usize;
+    g.bench_function(BenchmarkId::from_parameter(id), |b| {
+        b.iter_batched_ref(
+            || {
+                let s = snaps[i % snaps.len()].clone();
+                i += 1;
+                s
+            },
+            |s| {
+                let o = s.step();
+                black_box(&o);
+                o.cmd
+            },
+            batch,
+        )
+    });
 }
 
 fn benches(c: &mut Criterion) {
@@ -134,22 +158,7 @@ fn benches(c: &mut Criterion) {
                 1 => &cs.engaged,
                 _ => &cs.release,
             };
-            let mut i = 0usize;
-            g.bench_function(BenchmarkId::from_parameter(cs.n), |b| {
-                b.iter_batched_ref(
-                    || {
-                        let s = snaps[i % snaps.len()].clone();
-                        i += 1;
-                        s
-                    },
-                    |s| {
-                        let o = s.step();
-                        black_box(&o);
-                        o.cmd
-                    },
-                    batch,
-                )
-            });
+            bench_snaps(&mut g, cs.n, snaps, batch);
         }
         g.finish();
     }
@@ -161,22 +170,7 @@ fn benches(c: &mut Criterion) {
     let lens = record(&world, &entries, &acm, 8 * 60).engaged;
     assert!(lens.len() >= 64, "only {} engaged cycles", lens.len());
     let mut g = c.benchmark_group("detect_timed_rollout");
-    let mut i = 0usize;
-    g.bench_function(BenchmarkId::from_parameter(2), |b| {
-        b.iter_batched_ref(
-            || {
-                let s = lens[i % lens.len()].clone();
-                i += 1;
-                s
-            },
-            |s| {
-                let o = s.step();
-                black_box(&o);
-                o.cmd
-            },
-            batch,
-        )
-    });
+    bench_snaps(&mut g, entries.len(), &lens, batch);
     g.finish();
 
     let mut g = c.benchmark_group("avoid_engaged");
