@@ -42,7 +42,7 @@ use std::time::{Duration, Instant};
 
 use cmt_core::avoid::avoid;
 use cmt_core::workload::{
-    all_candidates_request, cases, classify, record, timed_lens, ConstRate, NS,
+    all_candidates_request, cases, classify, record, timed_lens, ConstRate, Snap, NS,
 };
 use cmt_math::{Rot, Vec3};
 use criterion::measurement::WallTime;

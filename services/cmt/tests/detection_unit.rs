@@ -385,7 +385,8 @@ fn jumps_are_caught_at_once() {
     let jump = 2.0 * IVP_TOLERANCE;
     // C1 (slow) jumps sideways, C2 (fast) jumps ahead along its path
     let side = exp_rot(&(Vec3::y() * jump));
-    let cases: [(&str, usize, &dyn Fn(Vec3) -> Vec3); 2] = [
+    type Jump<'a> = &'a dyn Fn(Vec3) -> Vec3;
+    let cases: [(&str, usize, Jump); 2] = [
         ("C1", 0, &|d| side * d),
         ("C2", 2, &|d| rotate_by_rate(&d, &fast, jump / fast.norm())),
     ];
