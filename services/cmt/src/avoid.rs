@@ -191,13 +191,14 @@ impl Ctx {
         let mut near: HVec<(Eval, f64, bool), MAX_CONSTRAINTS> = HVec::new();
         let mut sum = Vec3::zeros();
         let mut total = 0.0;
+        let planned = self.planned_hard(s);
         for (j, c) in self.active.iter().enumerate() {
-            let e = c.geo.eval(&s.r, &s.w, s.tau);
-            let d = e.theta - c.geo.half_angle;
             let forced = extra.contains(&j);
-            if !forced && (c.timed || d > near_distance(self, &e, &s.w)) {
+            if !forced && planned & (1 << j) == 0 {
                 continue;
             }
+            let e = c.geo.eval(&s.r, &s.w, s.tau);
+            let d = e.theta - c.geo.half_angle;
             let wgt = 1.0 / d.max(1e-4).powi(2);
             sum += e.lambda * wgt;
             total += wgt;
@@ -206,7 +207,12 @@ impl Ctx {
         if near.is_empty() {
             return (Vec3::zeros(), f64::INFINITY);
         }
-        let mut cands: HVec<Vec3, 2> = HVec::new();
+        // a timed cone to leave with a hard cone near
+        let timed = near.iter().any(|n| n.2)
+            && extra
+                .iter()
+                .any(|&j| self.active.get(j).is_some_and(|c| c.timed));
+        let mut cands: HVec<Vec3, 3> = HVec::new();
         if total > 0.0 && sum.norm() > 1e-9 * total {
             let d = sum.normalize();
             let _ = cands.push(d * self.accel.max_along(&d));
@@ -214,15 +220,35 @@ impl Ctx {
         if s.w.norm() > 1e-12 {
             let d = -s.w.normalize();
             let _ = cands.push(d * self.accel.max_along(&d));
+            if timed {
+                // the brake that nulls the rate over the cycle instead of reversing it
+                let _ = cands.push(self.accel.limit(&(-s.w / AVOID_PERIOD_S)));
+            }
         }
+        // with a timed cone to leave, hard slack beyond `safe` buys nothing: among the candidates
+        // that keep it, the one that leaves the timed cones fastest
+        let safe = self.p.keep_margin + self.p.follow_margin;
+        let t = AVOID_PERIOD_S;
         let mut best = (Vec3::zeros(), f64::NEG_INFINITY);
+        let mut best_key = (f64::NEG_INFINITY, f64::NEG_INFINITY);
         for a in &cands {
             let worst = near
                 .iter()
                 .filter(|n| n.2)
                 .map(|(e, d, _)| slack(e, *d, a))
                 .fold(f64::INFINITY, f64::min);
-            if worst > best.1 {
+            let key = if timed {
+                let gain = near
+                    .iter()
+                    .filter(|n| !n.2)
+                    .map(|(e, d, _)| d - e.closing * t + 0.5 * a.dot(&e.lambda) * t * t)
+                    .fold(f64::INFINITY, f64::min);
+                (worst.min(safe), gain)
+            } else {
+                (worst, 0.0)
+            };
+            if key > best_key {
+                best_key = key;
                 best = (*a, worst);
             }
         }
@@ -265,30 +291,44 @@ impl Ctx {
 
     /// The escape, chosen by propagation ([design]), the first of: the joint escape of
     /// [`Ctx::escape_plan`] when its cycle and [`Ctx::escape_rollout`] from its end pass
-    /// ([`Ctx::rollout_ok`]) and its timed score is met; the rollout's own first command from `s`
+    /// ([`Ctx::verdict`]) and its timed score is met; the rollout's own first command from `s`
     /// (the joint escape over the timed cones it is in or closes on, [`Ctx::rollout_accel`]) when that
-    /// passes; the joint escape when [`Ctx::judge`] finds it meets both margins; otherwise the best of a
-    /// wider set of accelerations on the
-    /// ellipsoid — that escape, the brake against the rate, each near constraint's escape axis (timed
-    /// cones included), the pairwise sums of the [`ESCAPE_PAIRS`] nearest axes, each axis with the
-    /// brake, the push along the rate (through a timed cone rather than back), coasting, sliding along
-    /// the nearest edges (each one's circulation vector, alone and with another near escape axis), and
-    /// the caller's `tried` candidates (at most 3 + 2·10 + 6 + 32 + 5 = 66) — ranked by
-    /// [`Judged::rank`]: hard cones first, timed cones next, then the hard margin.
+    /// command's cycle keeps the hard cones and the rollout passes — judged from `s` when it runs
+    /// there, else from the cycle's end; otherwise the best of a wider set of accelerations on the
+    /// ellipsoid — that escape, the brake against the rate, each near constraint's escape axis (timed cones included), the pairwise
+    /// sums of the [`ESCAPE_PAIRS`] nearest axes, each axis with the brake, the push along the rate
+    /// (through a timed cone rather than back), coasting, sliding along the nearest edges (each one's
+    /// circulation vector, alone and with another near escape axis), and the caller's `tried`
+    /// candidates (at most 3 + 2·10 + 6 + 32 + 5 = 66) — ranked by [`Judged::rank`] (hard cones first,
+    /// timed cones next, then the hard margin) and verified by rollout ([`Ctx::verdict`]): of the
+    /// [`ROLLOUT_VERIFIED`] best ranked the first whose rollout keeps every cone, else the joint escape
+    /// if its rollout does, else of those the first whose rollout keeps the hard cones, else the joint
+    /// escape if its rollout does, else the best ranked. So the choice's rollout never keeps less than
+    /// the joint escape's. [`Ctx::judge`]'s closed-form estimates see one cone at a
+    /// time; where the rollout and they disagree the rollout is right more often (campaign case
+    /// 4137: the joint escape judged feasible with its rollout entering hard cone K4, which the
+    /// command then did by 2.1 mrad).
     fn escape_search(&self, s: &PathState, extra: &[usize], tried: &[Vec3]) -> Vec3 {
         let base = escape_accel(self, s, extra);
         let j0 = self.judge(s, &base);
-        if j0.timed >= 0.0 && self.rollout_ok(s, &base) {
+        let v0 = self.verdict(s, &base);
+        if j0.timed >= 0.0 && v0.0 {
             return base;
         }
-        // the escape the rollout follows from here, when it is verified
-        let first = self.rollout_accel(s, &self.rollout_set(s).unwrap_or_default());
-        if first != base && self.rollout_ok(s, &first) {
-            return first;
+        // the escape the rollout from here follows, when its first cycle keeps the hard cones and the
+        // rollout passes: judged from here when it runs from here (as a Clear or Circulate
+        // candidate's rollout was judged from its end; one judged from the end of the 125 ms-stepped
+        // cycle starts from a slightly different state, and the escape it re-plans can take another
+        // turn), else from the cycle's end
+        let set = self.rollout_set(s);
+        let first = self.rollout_accel(s, set.as_deref().unwrap_or_default());
+        if let Some(end) = self.hold_cycle(s, &first) {
+            let from_here = set.is_some() && self.escape_rollout(s, 0.0).is_none();
+            if from_here || self.escape_rollout(&end, 0.0).is_none() {
+                return first;
+            }
         }
-        if j0.feasible() {
-            return base;
-        }
+
         // the near constraints' escape axes, nearest edge first
         let mut near: HVec<(f64, Vec3, Vec3), MAX_CONSTRAINTS> = HVec::new();
         for (j, c) in self.active.iter().enumerate() {
@@ -351,22 +391,51 @@ impl Ctx {
         for a in tried {
             let _ = cands.push(*a);
         }
-        let mut best = (base, j0);
+        let mut judged: HVec<(Vec3, Judged), 81> = HVec::new();
+        let _ = judged.push((base, j0));
         for a in &cands {
-            let j = self.judge(s, a);
-            if j.rank() > best.1.rank() {
-                best = (*a, j);
+            let _ = judged.push((*a, self.judge(s, a)));
+        }
+        // best rank first (stable: the earlier candidate wins a tie)
+        judged.sort_by(|x, y| {
+            y.1.rank()
+                .partial_cmp(&x.1.rank())
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
+        // the first of: of the few best ranked, the best whose escape rollout keeps every cone; the
+        // joint escape if its rollout does; of the few, the best whose rollout keeps every hard cone;
+        // the joint escape if its rollout does; the best ranked
+        let mut hard_kept = None;
+        for (a, _) in judged.iter().take(ROLLOUT_VERIFIED) {
+            let v = if *a == base { v0 } else { self.verdict(s, a) };
+            if v.0 {
+                return *a;
+            }
+            if v.1 && hard_kept.is_none() {
+                hard_kept = Some(*a);
             }
         }
-        best.0
+        if v0.0 {
+            return base;
+        }
+        hard_kept.unwrap_or(if v0.1 { base } else { judged[0].0 })
     }
 
-    /// Does holding `a` over one avoidance cycle keep every hard cone `keep_margin` away, and does the
-    /// escape of [`Ctx::escape_rollout`] started at the cycle's end work? The rollout follows the
-    /// escape itself where [`Ctx::judge`] estimates its stopping distance at the cycle's end; the escape
-    /// search keeps the joint escape when the rollout passes it though the estimate falls short, so
-    /// that what was verified when an earlier candidate was accepted is what is commanded.
-    fn rollout_ok(&self, start: &PathState, a: &Vec3) -> bool {
+    /// Does holding `a` over one avoidance cycle from `start` keep every hard cone `keep_margin` away,
+    /// and does the escape of [`Ctx::escape_rollout`] started at the cycle's end keep the cones? Told
+    /// apart: (every cone kept, every hard cone kept) — the rollout goes on past a timed overrun to see
+    /// whether the hard cones are kept.
+    fn verdict(&self, start: &PathState, a: &Vec3) -> (bool, bool) {
+        let Some(s) = self.hold_cycle(start, a) else {
+            return (false, false);
+        };
+        let (timed, hard) = self.rollout_run(&s, 0.0, false);
+        (timed.is_none() && hard.is_none(), hard.is_none())
+    }
+
+    /// The state after holding `a` over one avoidance cycle from `start`; `None` if a hard cone comes
+    /// closer than `keep_margin` on the way.
+    fn hold_cycle(&self, start: &PathState, a: &Vec3) -> Option<PathState> {
         let mut s = *start;
         for _ in 0..AVOID_PERIOD_CYCLES {
             s = self.step(&s, a);
@@ -375,10 +444,10 @@ impl Ctx {
                 .iter()
                 .any(|c| !c.timed && !self.ok(c, &s, false))
             {
-                return false;
+                return None;
             }
         }
-        self.escape_rollout(&s, 0.0).is_none()
+        Some(s)
     }
 
     /// The time a timed cone's body vector would still spend inside it (SPEC §4.2 estimate) at state
@@ -553,18 +622,16 @@ impl Ctx {
         if worst >= margin {
             return out;
         }
+        let planned = self.planned_hard(s);
         for (j, c) in self.active.iter().enumerate() {
-            if c.timed {
+            // only the cones the escape was planned for: a far cone the escape does not decelerate
+            // has no stopping point (slack −∞) without being at risk, and naming it would make the
+            // fallback escape plan for it instead of the near cone that is
+            if planned & (1 << j) == 0 {
                 continue;
             }
             let e = c.geo.eval(&s.r, &s.w, s.tau);
             let d = e.theta - c.geo.half_angle;
-            // only the cones the escape was planned for: a far cone the escape does not decelerate
-            // has no stopping point (slack −∞) without being at risk, and naming it would make the
-            // fallback escape plan for it instead of the near cone that is
-            if d > near_distance(self, &e, &s.w) {
-                continue;
-            }
             if slack(&e, d, &a) < margin {
                 let _ = out.push(j);
             }
@@ -600,10 +667,13 @@ impl Ctx {
     fn rollout_set(&self, p: &PathState) -> Option<HVec<usize, MAX_CONSTRAINTS>> {
         let mut timed: HVec<usize, MAX_CONSTRAINTS> = HVec::new();
         let mut busy = false;
+        // cones closed on within reach with another about count as closed on (see crowded_reach)
+        let crowded = self.crowded_reach(p);
         for (j, c) in self.active.iter().enumerate() {
             let e = c.geo.eval(&p.r, &p.w, p.tau);
             let d = e.theta - c.geo.half_angle;
-            let closing = e.closing > 0.0 && d < near_distance(self, &e, &p.w);
+            let closing =
+                e.closing > 0.0 && (d < near_distance(self, &e, &p.w) || crowded & (1 << j) != 0);
             if c.timed && (d < 0.0 || closing) {
                 let _ = timed.push(j);
             }
@@ -632,29 +702,48 @@ impl Ctx {
     /// `active`) of the first constraint it fails: a hard cone entered (closer than `keep_margin`), or a
     /// timed cone whose accumulator passes its limit less the share `spare` of it and `timed_margin_s`.
     pub(crate) fn escape_rollout(&self, s: &PathState, spare: f64) -> Option<usize> {
+        let (timed, hard) = self.rollout_run(s, spare, true);
+        timed.or(hard)
+    }
+
+    /// The escape rollout of [`Ctx::escape_rollout`]: the first timed cone it overruns and the first
+    /// hard cone it enters (indices in `active`). It stops at a hard cone, and at a timed cone too
+    /// with `stop_at_timed`; without, it goes on to see whether the hard cones are kept.
+    fn rollout_run(
+        &self,
+        s: &PathState,
+        spare: f64,
+        stop_at_timed: bool,
+    ) -> (Option<usize>, Option<usize>) {
         let mut p = *s;
         let mut t = 0.0;
+        let mut overrun = None;
         let steps = (AVOID_PERIOD_S / ROLLOUT_DT).round() as usize;
         while t < ROLLOUT_HORIZON_S {
-            // nothing left to escape: the escape worked (`None`)
-            let inside = self.rollout_set(&p)?;
+            // nothing left to escape: the escape worked
+            let Some(inside) = self.rollout_set(&p) else {
+                break;
+            };
             let a = self.rollout_accel(&p, &inside);
             for _ in 0..steps {
                 p = self.step_by(&p, &a, ROLLOUT_DT);
                 for (j, c) in self.active.iter().enumerate() {
-                    let bad = if c.timed {
-                        p.tacc[c.idx] > c.max_time * (1.0 - spare) - self.p.timed_margin_s
-                    } else {
-                        c.geo.theta(&p.r, p.tau) < c.geo.half_angle + self.p.keep_margin
-                    };
-                    if bad {
-                        return Some(j);
+                    if c.timed {
+                        let limit = c.max_time * (1.0 - spare) - self.p.timed_margin_s;
+                        if overrun.is_none() && p.tacc[c.idx] > limit {
+                            overrun = Some(j);
+                            if stop_at_timed {
+                                return (overrun, None);
+                            }
+                        }
+                    } else if c.geo.theta(&p.r, p.tau) < c.geo.half_angle + self.p.keep_margin {
+                        return (overrun, Some(j));
                     }
                 }
             }
             t += AVOID_PERIOD_S;
         }
-        None
+        (overrun, None)
     }
 }
 
@@ -677,6 +766,10 @@ pub const ACCEPT_MARGIN: f64 = 0.1;
 pub const ROLLOUT_DT: f64 = 1.0;
 /// Longest escape [`Ctx::escape_rollout`] follows, s.
 pub const ROLLOUT_HORIZON_S: f64 = 150.0;
+
+/// How many of the best ranked candidates of [`Ctx::escape_search`]'s wide search are verified by
+/// [`Ctx::verdict`], best first.
+pub const ROLLOUT_VERIFIED: usize = 6;
 
 /// How many of the nearest constraints' escape axes are also tried in pairs by [`Ctx::escape_search`].
 pub const ESCAPE_PAIRS: usize = 4;
@@ -929,6 +1022,54 @@ fn near_distance(ctx: &Ctx, e: &Eval, w: &Vec3) -> f64 {
 /// [`near_distance`] from its parts: the smallest acceleration and the follow margin.
 pub(crate) fn near_distance_at(alpha_min: f64, follow_margin: f64, e: &Eval, w: &Vec3) -> f64 {
     e.stopping(alpha_min) + 2.0 * AVOID_PERIOD_S * w.norm() + 5.0 * follow_margin
+}
+
+impl Ctx {
+    /// The cones (bit j: index in `active`) closed on within reach at `s` while another cone is
+    /// within reach too ([design]): reach is a cone's near distance plus ½|ω|²/α_min, how far the body
+    /// vector still travels while the whole rate is stopped. With two cones about, the rate can no
+    /// longer be shed along one cone's escape axis (that may lead into the other), only against the
+    /// motion, so a cone further than its own near distance can already be too close. Campaign case
+    /// 1624 (RWA): sliding along K2's edge near the rate limit into its cusp with K4, K4 became near
+    /// 101 mrad away with 122 mrad needed to stop, and was entered by 5.7 mrad; case 4137 (RWA): a
+    /// Circulate command was accepted 42 mrad from timed K1 at 2.75 mrad/s with hard K4 51 mrad away,
+    /// neither within its near distance, and K1 was overrun by 5.9 s.
+    fn crowded_reach(&self, s: &PathState) -> u32 {
+        let reach = 0.5 * s.w.norm_squared() / self.alpha_min;
+        let (mut within, mut closing) = (0u32, 0u32);
+        for (j, c) in self.active.iter().enumerate() {
+            let e = c.geo.eval(&s.r, &s.w, s.tau);
+            let d = e.theta - c.geo.half_angle;
+            if d <= near_distance(self, &e, &s.w) + reach {
+                within |= 1 << j;
+                if e.closing > 0.0 {
+                    closing |= 1 << j;
+                }
+            }
+        }
+        if within.count_ones() >= 2 {
+            closing
+        } else {
+            0
+        }
+    }
+
+    /// The hard cones (bit j: index in `active`) the joint escape of [`Ctx::escape_plan`] plans for at
+    /// `s`: those within their near distance, and those of [`Ctx::crowded_reach`].
+    fn planned_hard(&self, s: &PathState) -> u32 {
+        let mut out = self.crowded_reach(s);
+        for (j, c) in self.active.iter().enumerate() {
+            if c.timed {
+                out &= !(1 << j);
+                continue;
+            }
+            let e = c.geo.eval(&s.r, &s.w, s.tau);
+            if e.theta - c.geo.half_angle <= near_distance(self, &e, &s.w) {
+                out |= 1 << j;
+            }
+        }
+        out
+    }
 }
 
 /// Plan one cycle; `None` if the request is unusable.

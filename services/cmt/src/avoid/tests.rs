@@ -553,37 +553,46 @@ fn judge_timed_score_counts_the_accumulator_and_the_exit() {
 }
 
 #[test]
-fn escape_search_leaves_a_timed_cone_the_static_escape_ignores() {
+fn the_escape_leaves_a_timed_cone_the_weighted_escape_axis_ignores() {
     // b 5 mrad outside a hard cone about z, receding from it at 0.2 °/s toward a timed cone 20 mrad
-    // ahead (same plane) whose budget has 2 s left after this cycle's decay: the static joint escape,
-    // weighted 16:1 to the nearer hard cone, pushes along its λ and into the timed cone; braking stops
-    // short of it (18 mrad)
+    // ahead (same plane) whose budget has 2 s left after this cycle's decay: the weighted sum of the
+    // escape axes, 16:1 to the nearer hard cone, pushes along its λ and into the timed cone; braking
+    // stops short of it (18 mrad). The joint escape (which, leaving a timed cone with a hard cone
+    // near, prefers among the candidates that keep the hard cone the one that gains most on the timed
+    // cone) and the escape search both keep it
     let d2r = std::f64::consts::PI / 180.0;
-    let (hard, s, _) = closing_case(0.5, 0.005, -0.2 * d2r);
+    let (hard, s, lambda) = closing_case(0.5, 0.005, -0.2 * d2r);
     let th: f64 = 0.505 + 0.3 + 0.02;
     let timed = geo(from_z(th), hard.b, 0.3);
     assert!((timed.theta(&Rot::identity(), 0.0) - 0.32).abs() < 1e-12);
     let ctx = ctx_of(&[(hard, 0.0), (timed, 40.0)]);
     let mut s = s;
     s.tacc[1] = 39.0;
-    let base = ctx.judge(&s, &escape_accel(&ctx, &s, &[1]));
+    let axis = ctx.judge(&s, &(lambda * ctx.accel.max_along(&lambda)));
     assert!(
-        base.timed < 0.0,
-        "the static escape already keeps the timed cone: {base:?}"
+        axis.timed < 0.0,
+        "the axis already keeps the timed cone: {axis:?}"
     );
-    let chosen = ctx.escape_search(&s, &[1], &[]);
-    let j = ctx.judge(&s, &chosen);
-    assert!(j.feasible(), "{j:?}");
-    assert!(ctx.accel.norm(&chosen) <= 1.0 + 1e-9);
+    for a in [
+        escape_accel(&ctx, &s, &[1]),
+        ctx.escape_search(&s, &[1], &[]),
+    ] {
+        let j = ctx.judge(&s, &a);
+        assert!(j.feasible(), "{a:?}: {j:?}");
+        assert!(ctx.accel.norm(&a) <= 1.0 + 1e-9);
+    }
 }
 
 proptest! {
     #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
 
     /// Over random geometry (1–4 cones, hard or timed, on one or two body vectors) and random states:
-    /// the search's choice lies in the acceleration ellipsoid; it is verified by the rollout whenever
-    /// the static joint escape or the rollout's own first command is; otherwise it is the static joint
-    /// escape whenever that one meets both scores, and else ranks no lower than it.
+    /// the search's choice lies in the acceleration ellipsoid; it is the static joint escape when that
+    /// meets its timed score and its rollout keeps every cone, else the rollout's own first command
+    /// when that command's cycle keeps the hard cones and the rollout passes (from the state, when it
+    /// runs there, else from the cycle's end); otherwise its rollout keeps every cone whenever the static
+    /// escape's does, every hard cone whenever the static escape's does, and where it keeps no hard
+    /// cone it ranks no lower than the static escape.
     #[test]
     fn escape_search_never_ranks_below_the_static_escape(
         n in 1usize..5,
@@ -617,15 +626,20 @@ proptest! {
         let jc = ctx.judge(&s, &chosen);
         prop_assert!(ctx.accel.norm(&chosen) <= 1.0 + 1e-9, "{:?}", chosen);
         let first = ctx.rollout_accel(&s, &ctx.rollout_set(&s).unwrap_or_default());
-        let verified = |a: &Vec3| ctx.rollout_ok(&s, a);
-        if jb.timed >= 0.0 && verified(&base) {
+        let (vb, vc) = (ctx.verdict(&s, &base), ctx.verdict(&s, &chosen));
+        if jb.timed >= 0.0 && vb.0 {
             prop_assert_eq!(chosen, base);
-        } else if first != base && verified(&first) {
+        } else if ctx.hold_cycle(&s, &first).is_some_and(|end| {
+            ctx.rollout_set(&s).is_some() && ctx.escape_rollout(&s, 0.0).is_none()
+                || ctx.escape_rollout(&end, 0.0).is_none()
+        }) {
             prop_assert_eq!(chosen, first);
-        } else if jb.feasible() {
-            prop_assert_eq!(chosen, base);
         } else {
-            prop_assert!(jc.rank() >= jb.rank(), "{:?} below {:?}", jc, jb);
+            prop_assert!(vc.0 || !vb.0, "base keeps every cone, the choice not: {:?}", chosen);
+            prop_assert!(vc.1 || !vb.1, "base keeps the hard cones, the choice not: {:?}", chosen);
+            if !vc.1 {
+                prop_assert!(jc.rank() >= jb.rank(), "{:?} below {:?}", jc, jb);
+            }
         }
     }
 }
@@ -765,4 +779,103 @@ fn a_clear_or_circulate_command_must_leave_the_accept_margin_of_a_timed_cone_unu
     for t in (1..=200).map(f64::from) {
         assert!(!keeps(t, ACCEPT_MARGIN) || keeps(t, 0.0), "{t}");
     }
+}
+
+#[test]
+fn leaving_a_timed_cone_toward_a_near_hard_cone_nulls_the_rate_instead_of_turning_it_round() {
+    // campaign case 2680 in one plane: b 0.3 mrad inside a timed cone whose exit points at a hard cone
+    // 5 mrad away, leaving toward it at 0.3 mrad/s. The full brake the hard cone alone asks for turns
+    // the motion round within the cycle and carries b back in (0.7 mrad/s of RCS braking over 2 s);
+    // alternating with the exit every cycle, that was a limit cycle on the timed cone's edge, 69.4 s
+    // of 67 spent inside
+    let v = 0.3e-3;
+    let (hard, s, _) = closing_case(0.5, 0.005, v);
+    let timed = geo(from_z(0.505 + 0.3 - 0.0003), hard.b, 0.3);
+    let ctx = ctx_of(&[(hard, 0.0), (timed, 60.0)]);
+    let e0 = timed.eval(&s.r, &s.w, s.tau);
+    assert!(
+        e0.theta < 0.3 && e0.closing < 0.0,
+        "inside and leaving: {e0:?}"
+    );
+    let (a, slack) = ctx.escape_plan(&s, &[1]);
+    assert!(slack >= ctx.p.keep_margin + ctx.p.follow_margin, "{slack}");
+    let mut p = s;
+    for _ in 0..AVOID_PERIOD_CYCLES {
+        p = ctx.step(&p, &a);
+    }
+    let e1 = timed.eval(&p.r, &p.w, p.tau);
+    // not turned back into the timed cone, no deeper in it, the hard cone kept
+    assert!(e1.closing <= 1e-9, "turned round: {e1:?}");
+    assert!(e1.theta >= e0.theta, "{} < {}", e1.theta, e0.theta);
+    assert!(hard.theta(&p.r, p.tau) > 0.5 + ctx.p.keep_margin);
+    // with no timed cone to leave, the same state gets the full brake (SPEC §5.6)
+    let (a_h, _) = ctx.escape_plan(&s, &[]);
+    assert!((ctx.accel.norm(&a_h) - 1.0).abs() < 1e-9, "{a_h:?}");
+}
+
+/// RWA ellipsoids of SPEC §3.3, rad/s and rad/s².
+fn rwa() -> (Ellipsoid, Ellipsoid) {
+    let d = std::f64::consts::PI / 180.0;
+    (
+        Ellipsoid::new([0.2 * d, 0.2 * d, 0.25 * d]),
+        Ellipsoid::new([0.0015 * d, 0.0015 * d, 0.0035 * d]),
+    )
+}
+
+/// Campaign case 1624 in small: b slides along a hard cone's edge (2 mrad out, rotating about the
+/// cone's axis) at `v` rad/s with RWA limits (its smallest acceleration on every axis) toward a second
+/// hard cone whose edge is `m` rad from b; the context and the state.
+fn sliding_into_a_cusp(v: f64, m: f64) -> (Ctx, PathState) {
+    let (out, az) = (0.3f64, 0.6f64);
+    let b = from_z(0.502);
+    let a_cone = geo(Vec3::z(), b, 0.5);
+    let s = at_rest(Rot::identity(), Vec3::z() * v);
+    // the second cone's axis 0.3 rad farther from z than b and 0.6 rad round in azimuth, on the side
+    // b's path closes on
+    let ahead = [az, -az]
+        .into_iter()
+        .map(|psi| {
+            let (st, ct) = ((0.502f64 + out).sin(), (0.502f64 + out).cos());
+            Vec3::new(st * psi.cos(), st * psi.sin(), ct)
+        })
+        .find(|c| geo(*c, b, 0.1).eval(&s.r, &s.w, 0.0).closing > 0.0)
+        .expect("one side closes");
+    let sep = geo(ahead, b, 0.1).theta(&s.r, 0.0);
+    let b_cone = geo(ahead, b, sep - m);
+    let (rate, _) = rwa();
+    let d = std::f64::consts::PI / 180.0;
+    let accel = Ellipsoid::new([0.0015 * d; 3]);
+    let mut ctx = ctx_of(&[(a_cone, 0.0), (b_cone, 0.0)]);
+    ctx.rate = rate;
+    ctx.accel = accel;
+    ctx.alpha_min = accel.min_axis();
+    (ctx, s)
+}
+
+#[test]
+fn a_cone_ahead_in_a_cusp_is_planned_for_beyond_its_own_near_distance() {
+    // 3 mrad/s (near the RWA rate limit) along the first cone's edge, the second cone's edge 60 mrad
+    // ahead: beyond its own near distance (which reckons with braking its closing rate along its own
+    // escape axis at α_min), yet the whole rate must be shed against the motion — the first cone
+    // forbids turning toward it — and that takes ~170 mrad of path
+    let (ctx, s) = sliding_into_a_cusp(3e-3, 0.06);
+    let e = ctx.active[1].geo.eval(&s.r, &s.w, 0.0);
+    let d = e.theta - ctx.active[1].geo.half_angle;
+    assert!(
+        e.closing > 0.0 && d > near_distance(&ctx, &e, &s.w),
+        "{d} {e:?}"
+    );
+    assert_eq!(ctx.planned_hard(&s), 0b11);
+    // the joint escape cannot stop short of it: it is named imminent, and the escape rollout (which
+    // plans for it too) enters it
+    assert!(ctx.jointly_unsaved(&s, ctx.p.keep_margin).contains(&1));
+    assert_eq!(ctx.escape_rollout(&s, 0.0), Some(1));
+    // not in reach at a third of the rate, nor with the first cone far away: then only near cones count
+    let (slow, s3) = sliding_into_a_cusp(1e-3, 0.06);
+    assert_eq!(slow.planned_hard(&s3), 0b01);
+    assert!(slow.jointly_unsaved(&s3, slow.p.keep_margin).is_empty());
+    let (mut lone, _) = sliding_into_a_cusp(3e-3, 0.06);
+    lone.active[0].geo.half_angle = 0.3;
+    assert_eq!(lone.planned_hard(&s), 0);
+    assert!(lone.jointly_unsaved(&s, lone.p.keep_margin).is_empty());
 }
