@@ -191,14 +191,14 @@ impl Ctx {
         let mut near: HVec<(Eval, f64, bool), MAX_CONSTRAINTS> = HVec::new();
         let mut sum = Vec3::zeros();
         let mut total = 0.0;
-        let planned = self.planned_hard(s);
-        for (j, c) in self.active.iter().enumerate() {
+        let at = self.cones_at(s);
+        let planned = self.planned(&at, &s.w);
+        for (j, (c, a)) in self.active.iter().zip(&at).enumerate() {
             let forced = extra.contains(&j);
             if !forced && planned & (1 << j) == 0 {
                 continue;
             }
-            let e = c.geo.eval(&s.r, &s.w, s.tau);
-            let d = e.theta - c.geo.half_angle;
+            let (e, d) = (a.e, a.d);
             let wgt = 1.0 / d.max(1e-4).powi(2);
             sum += e.lambda * wgt;
             total += wgt;
@@ -622,17 +622,13 @@ impl Ctx {
         if worst >= margin {
             return out;
         }
-        let planned = self.planned_hard(s);
-        for (j, c) in self.active.iter().enumerate() {
+        let at = self.cones_at(s);
+        let planned = self.planned(&at, &s.w);
+        for (j, c) in at.iter().enumerate() {
             // only the cones the escape was planned for: a far cone the escape does not decelerate
             // has no stopping point (slack −∞) without being at risk, and naming it would make the
             // fallback escape plan for it instead of the near cone that is
-            if planned & (1 << j) == 0 {
-                continue;
-            }
-            let e = c.geo.eval(&s.r, &s.w, s.tau);
-            let d = e.theta - c.geo.half_angle;
-            if slack(&e, d, &a) < margin {
+            if planned & (1 << j) != 0 && slack(&c.e, c.d, &a) < margin {
                 let _ = out.push(j);
             }
         }
@@ -668,12 +664,11 @@ impl Ctx {
         let mut timed: HVec<usize, MAX_CONSTRAINTS> = HVec::new();
         let mut busy = false;
         // cones closed on within reach with another about count as closed on (see crowded_reach)
-        let crowded = self.crowded_reach(p);
-        for (j, c) in self.active.iter().enumerate() {
-            let e = c.geo.eval(&p.r, &p.w, p.tau);
-            let d = e.theta - c.geo.half_angle;
-            let closing =
-                e.closing > 0.0 && (d < near_distance(self, &e, &p.w) || crowded & (1 << j) != 0);
+        let at = self.cones_at(p);
+        let crowded = self.crowded(&at, &p.w);
+        for (j, (c, a)) in self.active.iter().zip(&at).enumerate() {
+            let d = a.d;
+            let closing = a.e.closing > 0.0 && (d < a.dn || crowded & (1 << j) != 0);
             if c.timed && (d < 0.0 || closing) {
                 let _ = timed.push(j);
             }
@@ -1024,7 +1019,30 @@ pub(crate) fn near_distance_at(alpha_min: f64, follow_margin: f64, e: &Eval, w: 
     e.stopping(alpha_min) + 2.0 * AVOID_PERIOD_S * w.norm() + 5.0 * follow_margin
 }
 
+/// One cone evaluated at a state: the evaluation, the distance from its edge and its near distance.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct ConeAt {
+    pub e: Eval,
+    pub d: f64,
+    pub dn: f64,
+}
+
 impl Ctx {
+    /// Every active cone evaluated at `s`, in `active` order.
+    pub(crate) fn cones_at(&self, s: &PathState) -> HVec<ConeAt, MAX_CONSTRAINTS> {
+        self.active
+            .iter()
+            .map(|c| {
+                let e = c.geo.eval(&s.r, &s.w, s.tau);
+                ConeAt {
+                    e,
+                    d: e.theta - c.geo.half_angle,
+                    dn: near_distance(self, &e, &s.w),
+                }
+            })
+            .collect()
+    }
+
     /// The cones (bit j: index in `active`) closed on within reach at `s` while another cone is
     /// within reach too ([design]): reach is a cone's near distance plus ½|ω|²/α_min, how far the body
     /// vector still travels while the whole rate is stopped. With two cones about, the rate can no
@@ -1034,15 +1052,19 @@ impl Ctx {
     /// 101 mrad away with 122 mrad needed to stop, and was entered by 5.7 mrad; case 4137 (RWA): a
     /// Circulate command was accepted 42 mrad from timed K1 at 2.75 mrad/s with hard K4 51 mrad away,
     /// neither within its near distance, and K1 was overrun by 5.9 s.
-    fn crowded_reach(&self, s: &PathState) -> u32 {
-        let reach = 0.5 * s.w.norm_squared() / self.alpha_min;
+    #[cfg(test)]
+    pub(crate) fn crowded_reach(&self, s: &PathState) -> u32 {
+        self.crowded(&self.cones_at(s), &s.w)
+    }
+
+    /// [`Ctx::crowded_reach`] from the cones evaluated at the state, whose rate is `w`.
+    fn crowded(&self, at: &[ConeAt], w: &Vec3) -> u32 {
+        let reach = 0.5 * w.norm_squared() / self.alpha_min;
         let (mut within, mut closing) = (0u32, 0u32);
-        for (j, c) in self.active.iter().enumerate() {
-            let e = c.geo.eval(&s.r, &s.w, s.tau);
-            let d = e.theta - c.geo.half_angle;
-            if d <= near_distance(self, &e, &s.w) + reach {
+        for (j, c) in at.iter().enumerate() {
+            if c.d <= c.dn + reach {
                 within |= 1 << j;
-                if e.closing > 0.0 {
+                if c.e.closing > 0.0 {
                     closing |= 1 << j;
                 }
             }
@@ -1056,15 +1078,18 @@ impl Ctx {
 
     /// The hard cones (bit j: index in `active`) the joint escape of [`Ctx::escape_plan`] plans for at
     /// `s`: those within their near distance, and those of [`Ctx::crowded_reach`].
-    fn planned_hard(&self, s: &PathState) -> u32 {
-        let mut out = self.crowded_reach(s);
-        for (j, c) in self.active.iter().enumerate() {
+    #[cfg(test)]
+    pub(crate) fn planned_hard(&self, s: &PathState) -> u32 {
+        self.planned(&self.cones_at(s), &s.w)
+    }
+
+    /// [`Ctx::planned_hard`] from the cones evaluated at the state, whose rate is `w`.
+    fn planned(&self, at: &[ConeAt], w: &Vec3) -> u32 {
+        let mut out = self.crowded(at, w);
+        for (j, (c, a)) in self.active.iter().zip(at).enumerate() {
             if c.timed {
                 out &= !(1 << j);
-                continue;
-            }
-            let e = c.geo.eval(&s.r, &s.w, s.tau);
-            if e.theta - c.geo.half_angle <= near_distance(self, &e, &s.w) {
+            } else if a.d <= a.dn {
                 out |= 1 << j;
             }
         }
