@@ -865,6 +865,7 @@ fn a_cone_ahead_in_a_cusp_is_planned_for_beyond_its_own_near_distance() {
         e.closing > 0.0 && d > near_distance(&ctx, &e, &s.w),
         "{d} {e:?}"
     );
+    assert_ne!(ctx.crowded_reach(&s) & 0b10, 0);
     assert_eq!(ctx.planned_hard(&s), 0b11);
     // the joint escape cannot stop short of it: it is named imminent, and the escape rollout (which
     // plans for it too) enters it
@@ -872,6 +873,7 @@ fn a_cone_ahead_in_a_cusp_is_planned_for_beyond_its_own_near_distance() {
     assert_eq!(ctx.escape_rollout(&s, 0.0), Some(1));
     // not in reach at a third of the rate, nor with the first cone far away: then only near cones count
     let (slow, s3) = sliding_into_a_cusp(1e-3, 0.06);
+    assert_eq!(slow.crowded_reach(&s3) & 0b10, 0);
     assert_eq!(slow.planned_hard(&s3), 0b01);
     assert!(slow.jointly_unsaved(&s3, slow.p.keep_margin).is_empty());
     let (mut lone, _) = sliding_into_a_cusp(3e-3, 0.06);
