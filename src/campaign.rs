@@ -973,6 +973,30 @@ fn resimulate(
     Ok(bad)
 }
 
+/// Draw the pictures of `cmt plot` into every kept run directory (`DIR/cases/case-IIIIII/`), so the
+/// report's worst and failing cases can be looked at. A run directory that cannot be drawn is named in
+/// the result (case index, message); the campaign goes on.
+fn draw_kept(out: &Path, kept: &[u64]) -> Vec<(u64, String)> {
+    let res: Vec<Option<(u64, String)>> = kept
+        .par_iter()
+        .map(|&i| {
+            crate::plot::plot_dir(&out.join(run_rel(i)))
+                .err()
+                .map(|e| (i, e.to_string()))
+        })
+        .collect();
+    res.into_iter().flatten().collect()
+}
+
+/// `campaign.json`'s record of the pictures drawn by [`draw_kept`].
+fn pictures_doc(kept: &[u64], failed: &[(u64, String)]) -> Value {
+    json!({
+        "drawn": kept.len() - failed.len(),
+        "files": crate::plot::STANDARD_PICTURES,
+        "failed": failed.iter().map(|(i, m)| json!({"index": i, "error": m})).collect::<Vec<_>>(),
+    })
+}
+
 /// The 1-minute load average (Linux), to read throughput figures against.
 fn load_average() -> Option<f64> {
     fs::read_to_string("/proc/loadavg")
@@ -1152,8 +1176,10 @@ fn run(
     let mismatches = pool.install(|| resimulate(out, &kept, &kept_records))?;
     let resim_wall = t1.elapsed().as_secs_f64();
     let _ = fs::remove_dir_all(&scratch);
+    let undrawn = pool.install(|| draw_kept(out, &kept));
     let mut doc = summarize(&meta, &digests, &failing);
     doc["determinism"] = json!({"resimulated": kept.len(), "mismatches": mismatches});
+    doc["pictures"] = pictures_doc(&kept, &undrawn);
     let run_info = json!({
         "started_unix_s": started,
         "wall_s": t0.elapsed().as_secs_f64(),
@@ -1467,8 +1493,10 @@ fn merge(a: &CampaignArgs) -> Result<Finished, CampaignError> {
     }
     mismatches.sort_unstable();
     mismatches.dedup();
+    let undrawn = draw_kept(out, &kept);
     let mut doc = summarize(&meta, &digests, &failing);
     doc["determinism"] = json!({"resimulated": kept.len(), "mismatches": mismatches});
+    doc["pictures"] = pictures_doc(&kept, &undrawn);
     let total_cases_wall: f64 = infos
         .iter()
         .filter_map(|i| i["run_info"]["cases_wall_s"].as_f64())

@@ -416,9 +416,7 @@ pub fn expected_files(run: &Run) -> Vec<String> {
             v.push(format!("scframe_{}.png", file_stem(&c.name)));
         }
     }
-    v.push("separation.png".into());
-    v.push("margins.png".into());
-    v.push("dynamics.png".into());
+    v.extend(STANDARD_PICTURES.iter().map(|f| f.to_string()));
     if run.timing.is_some() {
         v.push("timing.png".into());
     }
@@ -448,6 +446,9 @@ fn scframe_constraints(run: &Run) -> Vec<&ConsInfo> {
 }
 
 /// Write every picture for the run directory `dir`; returns what was written.
+/// The pictures every run gets, whatever its constraints: separations, margins, dynamics.
+pub const STANDARD_PICTURES: [&str; 3] = ["separation.png", "margins.png", "dynamics.png"];
+
 pub fn plot_dir(dir: &Path) -> Result<Vec<Picture>, PlotError> {
     register_fonts();
     let run = Run::load(dir)?;

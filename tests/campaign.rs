@@ -125,6 +125,32 @@ fn records(dir: &Path) -> Vec<Value> {
 }
 
 #[test]
+fn every_kept_case_is_drawn_and_linked_from_the_report() {
+    let (a, doc) = reference();
+    let kept: Vec<&str> = doc["worst"]
+        .as_object()
+        .unwrap()
+        .values()
+        .flat_map(|l| l.as_array().into_iter().flatten())
+        .filter_map(|e| e["run_dir"].as_str())
+        .collect();
+    assert!(!kept.is_empty());
+    assert_eq!(doc["pictures"]["failed"], serde_json::json!([]));
+    let md = std::fs::read_to_string(a.join("CAMPAIGN.md")).unwrap();
+    for dir in kept {
+        for f in ["separation.png", "margins.png", "dynamics.png"] {
+            let p = a.join(dir).join(f);
+            let png = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            assert_eq!(&png[1..4], b"PNG", "{}", p.display());
+            assert!(
+                md.contains(&format!("({dir}/{f})")),
+                "CAMPAIGN.md has no link to {dir}/{f}"
+            );
+        }
+    }
+}
+
+#[test]
 fn the_same_campaign_twice_is_identical() {
     let (a, doc_a) = reference();
     assert_eq!(doc_a["n"], 20);

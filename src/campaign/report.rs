@@ -222,23 +222,28 @@ pub fn markdown(doc: &Value) -> String {
         ),
     ] {
         let _ = writeln!(o, "### {title}\n");
-        let rows: Vec<Vec<String>> = w[k]
-            .as_array()
-            .into_iter()
-            .flatten()
+        let list = w[k].as_array().cloned().unwrap_or_default();
+        let rows: Vec<Vec<String>> = list
+            .iter()
             .map(|e| {
                 vec![
                     e["index"].to_string(),
                     cell(&e["value"]),
                     format!("[{0}]({0})", cell(&e["scenario"])),
                     cell(&e["run_dir"]),
+                    pictures(doc, e),
                 ]
             })
             .collect();
         if rows.is_empty() {
             let _ = writeln!(o, "(none)\n");
         } else {
-            table(&mut o, &["case", unit, "scenario", "run dir"], &rows);
+            table(
+                &mut o,
+                &["case", unit, "scenario", "run dir", "pictures"],
+                &rows,
+            );
+            worst_picture(&mut o, doc, &list[0]);
         }
     }
     let fails = doc["failing"].as_array().cloned().unwrap_or_default();
@@ -264,14 +269,22 @@ pub fn markdown(doc: &Value) -> String {
                     },
                     format!("[{0}]({0})", cell(&e["scenario"])),
                     cell(&e["run_dir"]),
+                    pictures(doc, e),
                 ]
             })
             .collect();
         table(
             &mut o,
-            &["case", "violations / error", "scenario", "run dir"],
+            &[
+                "case",
+                "violations / error",
+                "scenario",
+                "run dir",
+                "pictures",
+            ],
             &rows,
         );
+        worst_picture(&mut o, doc, &fails[0]);
     }
     let _ = writeln!(o, "## Run\n");
     let ri = &doc["run_info"];
@@ -288,4 +301,36 @@ pub fn markdown(doc: &Value) -> String {
     }
     table(&mut o, &["", ""], &rows);
     o
+}
+
+/// Whether the pictures of a listed case's kept run directory were drawn (`pictures` in
+/// campaign.json): its run directory, if so.
+fn drawn<'a>(doc: &Value, e: &'a Value) -> Option<&'a str> {
+    let dir = e["run_dir"].as_str()?;
+    let failed = doc["pictures"]["failed"]
+        .as_array()
+        .is_some_and(|f| f.iter().any(|x| x["index"] == e["index"]));
+    (!failed && doc["pictures"]["files"].is_array()).then_some(dir)
+}
+
+/// Links to the standard pictures of a listed case (`cmt plot`'s separation, margins, dynamics).
+fn pictures(doc: &Value, e: &Value) -> String {
+    let Some(dir) = drawn(doc, e) else {
+        return "–".into();
+    };
+    doc["pictures"]["files"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|f| f.as_str())
+        .map(|f| format!("[{}]({dir}/{f})", f.trim_end_matches(".png")))
+        .collect::<Vec<_>>()
+        .join(" · ")
+}
+
+/// The margins picture of a list's first (worst) case, shown under its table.
+fn worst_picture(o: &mut String, doc: &Value, e: &Value) {
+    if let Some(dir) = drawn(doc, e) {
+        let _ = writeln!(o, "![case {} margins]({dir}/margins.png)\n", e["index"]);
+    }
 }
