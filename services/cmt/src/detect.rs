@@ -526,13 +526,18 @@ impl Detection {
                     DETECT_PERIOD_S,
                 )
                 .min(c.max_time);
-                let t_out = exit_time(
-                    e_l.theta,
-                    e_l.closing,
-                    c.half_angle,
-                    e_l.effective_decel(alpha_min),
-                    e_l.exit_rate(&rate_e),
-                );
+                // not entered at all when braking stops short of it (the capped stopping distance)
+                let t_out = if e_l.theta - e_l.stopping(alpha_min) >= c.half_angle {
+                    0.0
+                } else {
+                    exit_time(
+                        e_l.theta,
+                        e_l.closing,
+                        c.half_angle,
+                        e_l.effective_decel(alpha_min),
+                        e_l.exit_rate(&rate_e),
+                    )
+                };
                 (t_out > 0.0 && t_out > c.max_time - slot.rt.tacc_pred - timed_margin)
                     || roll & (1 << i) != 0
             };

@@ -74,10 +74,19 @@ pub struct Eval {
 
 impl Eval {
     /// Stopping distance δ = ½ ω_c² / α for a closing rate, else 0 (SPEC §4.1), with α made
-    /// conservative by [`effective_decel`].
+    /// conservative by [`effective_decel`] — and never more than ½ |ν − ω|² / (α·[`DECEL_SAFETY`])
+    /// ([design]): braking the whole relative rate stops the pair within that, whatever the geometry.
+    /// Beyond 90° the great-circle term of [`Eval::adverse_curvature`] grows as cot θ and drives the
+    /// effective deceleration along λ to its 5 % floor near the antipode; a body vector 2 rad outside
+    /// a 60° cone was declared imminent that way.
     #[inline]
     pub fn stopping(&self, alpha: f64) -> f64 {
-        stopping_distance(self.closing, self.effective_decel(alpha))
+        let along = stopping_distance(self.closing, self.effective_decel(alpha));
+        if self.closing <= 0.0 {
+            return along;
+        }
+        let whole = 0.5 * (self.nu_b - self.w).norm_squared() / (alpha * DECEL_SAFETY);
+        along.min(whole)
     }
 
     /// The deceleration the separation really sees when `alpha` is applied along λ ([design]): with a
@@ -228,6 +237,44 @@ mod tests {
         assert_eq!(stopping_distance(0.02, 0.001), 0.5 * 0.0004 / 0.001);
         assert_eq!(stopping_distance(-0.02, 0.001), 0.0);
         assert_eq!(stopping_distance(0.0, 0.001), 0.0);
+    }
+
+    #[test]
+    fn stopping_is_capped_near_the_antipode_by_braking_the_whole_rate() {
+        // b 0.04 rad from the antipode of c, the pair turning at 5.8 mrad/s, 5 of it round the
+        // separation's circle and 3 closing: cot θ·v_t² far exceeds α, and the estimate along
+        // λ alone (α_eff at its 5 % floor) is far beyond what braking the whole rate needs
+        let th: f64 = 3.1;
+        let g = Geo {
+            c: Vec3::new(th.cos(), th.sin(), 0.0),
+            nu: Vec3::zeros(),
+            b: Vec3::x(),
+            half_angle: 1.0,
+        };
+        let r = Rot::identity();
+        let alpha = 3.5e-4;
+        let lambda = g.eval(&r, &Vec3::zeros(), 0.0).lambda;
+        let across = lambda.cross(&Vec3::x()).normalize();
+        let w = -lambda * 3e-3 + across * 5e-3;
+        let e = g.eval(&r, &w, 0.0);
+        assert!(e.closing > 0.0 && e.tangential.abs() > 4e-3, "{e:?}");
+        let along = stopping_distance(e.closing, e.effective_decel(alpha));
+        let cap = 0.5 * w.norm_squared() / (alpha * DECEL_SAFETY);
+        assert!(along > 2.0 * cap, "{along} vs {cap}");
+        assert_eq!(e.stopping(alpha), cap);
+        // where the curvature term does not raise it (θ < 90°) the SPEC §4.1 estimate stands
+        let near = Geo {
+            c: Vec3::new(0.5f64.cos(), 0.5f64.sin(), 0.0),
+            ..g
+        };
+        let l = near.eval(&r, &Vec3::zeros(), 0.0).lambda;
+        let w = -l * 3e-3 + l.cross(&Vec3::x()).normalize() * 5e-3;
+        let e = near.eval(&r, &w, 0.0);
+        assert!(e.closing > 0.0 && e.adverse_curvature() == 0.0, "{e:?}");
+        assert_eq!(
+            e.stopping(alpha),
+            stopping_distance(e.closing, e.effective_decel(alpha))
+        );
     }
 
     #[test]

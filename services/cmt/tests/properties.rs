@@ -856,14 +856,13 @@ fn pass_through(name: &str, cases: u32, max_axis_angle: Option<f64>) {
 /// Property 4, second half: ACM's path stays far from every cone (farther than the stopping distance at
 /// the largest rate plus the look-ahead travel plus 3°) and within the ellipsoids.
 #[test]
-#[ignore = "known failure (~0.2 % of cases): false imminence when a body vector passes near the \
-            antipode of a cone axis (known_failure_pass_through_near_antipode)"]
 fn p4_pass_through_far_from_cones() {
     pass_through("pass-through", 600, None);
 }
 
 /// As `p4_pass_through_far_from_cones`, on the paths that also keep every body vector within 120° of
-/// its cone's axis (outside the known false-imminence region).
+/// its cone's axis (away from the antipodes, where a false imminence was fixed by capping the stopping
+/// distance).
 #[test]
 fn p4_pass_through_far_from_cones_within_120_deg_of_axes() {
     pass_through("pass-through (≤ 120° from the axes)", 600, Some(120.0 * D));
@@ -1076,13 +1075,13 @@ fn regression_timed_overlapping_timed_cones() {
     replay(8_687_488_840_393_993_025, Class::Timed, None).unwrap();
 }
 
-/// Open (conservatism, property 4): ACM's path is 2.08 rad outside a 59.6° timed cone (the body vector
-/// nearly antipodal to its axis), yet detection declares it imminent and avoidance engages for 0.9 s: near
-/// the antipode the great-circle term cot θ·v_t² of the stopping distance drives the effective
-/// deceleration to its 5 % floor, so the "stopping distance" exceeds 2 rad.
+/// Was a known failure (conservatism, property 4): ACM's path is 2.08 rad outside a 59.6° timed cone
+/// (the body vector nearly antipodal to its axis), yet detection declared it imminent and avoidance
+/// engaged for 0.9 s: near the antipode the great-circle term cot θ·v_t² of the stopping distance drove
+/// the effective deceleration to its 5 % floor, so the "stopping distance" exceeded 2 rad. Fixed by
+/// capping the stopping distance at that of braking the whole relative rate (`Eval::stopping`).
 #[test]
-#[ignore = "open: false imminence near a cone's antipode (CMT output differs from a legal ACM command)"]
-fn known_failure_pass_through_near_antipode() {
+fn regression_pass_through_near_antipode() {
     let case = pass_through_case(7_189_933_524_729_451_348, None).unwrap();
     let (run, _) = run_case(&case, None);
     let n = run
