@@ -292,14 +292,14 @@ impl Ctx {
     /// The escape, chosen by propagation ([design]), the first of: the joint escape of
     /// [`Ctx::escape_plan`] when its cycle and [`Ctx::escape_rollout`] from its end pass
     /// ([`Ctx::verdict`]) and its timed score is met; the rollout's own first command from `s`
-    /// (the joint escape over the timed cones it is in or closes on, [`Ctx::rollout_accel`]) when that
+    /// (the joint escape over the timed cones it is in or closes on, [`escape_accel`]) when that
     /// command's cycle keeps the hard cones and the rollout passes — judged from `s` when it runs
     /// there, else from the cycle's end; otherwise the best of a wider set of accelerations on the
-    /// ellipsoid — that escape, the brake against the rate, each near constraint's escape axis (timed cones included), the pairwise
-    /// sums of the [`ESCAPE_PAIRS`] nearest axes, each axis with the brake, the push along the rate
-    /// (through a timed cone rather than back), coasting, sliding along the nearest edges (each one's
-    /// circulation vector, alone and with another near escape axis), and the caller's `tried`
-    /// candidates (at most 3 + 2·10 + 6 + 32 + 5 = 66) — ranked by [`Judged::rank`] (hard cones first,
+    /// ellipsoid — that escape, the brake against the rate, each near constraint's escape axis (timed
+    /// cones included), the pairwise sums of the [`ESCAPE_PAIRS`] nearest axes, each axis with the
+    /// brake, the push along the rate (through a timed cone rather than back), coasting, sliding along
+    /// the nearest edges (each one's circulation vector, alone and with another near escape axis), and
+    /// the caller's `tried` candidates (at most 3 + 2·10 + 6 + 32 + 5 = 66) — ranked by [`Judged::rank`] (hard cones first,
     /// timed cones next, then the hard margin) and verified by rollout ([`Ctx::verdict`]): of the
     /// [`ROLLOUT_VERIFIED`] best ranked the first whose rollout keeps every cone, else the joint escape
     /// if its rollout does, else of those the first whose rollout keeps the hard cones, else the joint
@@ -321,7 +321,7 @@ impl Ctx {
         // cycle starts from a slightly different state, and the escape it re-plans can take another
         // turn), else from the cycle's end
         let set = self.rollout_set(s);
-        let first = self.rollout_accel(s, set.as_deref().unwrap_or_default());
+        let first = escape_accel(self, s, set.as_deref().unwrap_or_default());
         if let Some(end) = self.hold_cycle(s, &first) {
             let from_here = set.is_some() && self.escape_rollout(s, 0.0).is_none();
             if from_here || self.escape_rollout(&end, 0.0).is_none() {
@@ -661,9 +661,10 @@ impl Ctx {
         Ok(s)
     }
 
-    /// What keeps [`Ctx::escape_rollout`] going at `p`: `None` when no cone is closing within its near
-    /// distance and no timed cone is occupied; otherwise the timed cones (indices in `active`) its
-    /// escape is planned for — those occupied or closing within their near distance.
+    /// What keeps [`Ctx::escape_rollout`] going at `p`: `None` when no cone is closed on (within its
+    /// near distance, or within reach while crowded: [`Ctx::crowded_reach`]) and no timed cone is
+    /// occupied; otherwise the timed cones (indices in `active`) its escape is planned for — those
+    /// occupied or closed on.
     fn rollout_set(&self, p: &PathState) -> Option<HVec<usize, MAX_CONSTRAINTS>> {
         let mut timed: HVec<usize, MAX_CONSTRAINTS> = HVec::new();
         let mut busy = false;
@@ -681,23 +682,11 @@ impl Ctx {
         busy.then_some(timed)
     }
 
-    /// The command [`Ctx::escape_rollout`] holds over an avoidance cycle from `p`: the joint escape of
-    /// [`Ctx::escape_plan`] over the near hard cones and the timed cones `timed`, or, with nothing to
-    /// escape, the brake that nulls the rate.
-    fn rollout_accel(&self, p: &PathState, timed: &[usize]) -> Vec3 {
-        let (a, _) = self.escape_plan(p, timed);
-        if a.norm() > 0.0 {
-            a
-        } else {
-            self.accel.limit(&(-p.w / AVOID_PERIOD_S))
-        }
-    }
-
     /// Verify by propagation that an escape started at `s` works ([design]): the joint escape of
-    /// [`Ctx::escape_plan`] (over the near hard cones and the timed cones the body vector is in or
-    /// closing on within their near distance) is re-planned every avoidance cycle and held in between,
-    /// stepped at [`ROLLOUT_DT`], until no cone is closing within its near distance and no timed cone is
-    /// occupied ([`Ctx::rollout_set`]), for at most [`ROLLOUT_HORIZON_S`]. Returns the index (in
+    /// [`Ctx::escape_plan`] (over the hard cones it plans for and the timed cones the body vector is in
+    /// or closed on) is re-planned every avoidance cycle and held in between, stepped at
+    /// [`ROLLOUT_DT`], until no cone is closed on and no timed cone is occupied ([`Ctx::rollout_set`]),
+    /// for at most [`ROLLOUT_HORIZON_S`]. Returns the index (in
     /// `active`) of the first constraint it fails: a hard cone entered (closer than `keep_margin`), or a
     /// timed cone whose accumulator passes its limit less the share `spare` of it and `timed_margin_s`.
     pub(crate) fn escape_rollout(&self, s: &PathState, spare: f64) -> Option<usize> {
@@ -723,7 +712,7 @@ impl Ctx {
             let Some(inside) = self.rollout_set(&p) else {
                 break;
             };
-            let a = self.rollout_accel(&p, &inside);
+            let a = escape_accel(self, &p, &inside);
             for _ in 0..steps {
                 p = self.step_by(&p, &a, ROLLOUT_DT);
                 for (j, c) in self.active.iter().enumerate() {

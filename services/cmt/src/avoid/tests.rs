@@ -625,7 +625,7 @@ proptest! {
         let chosen = ctx.escape_search(&s, &extra, &[]);
         let jc = ctx.judge(&s, &chosen);
         prop_assert!(ctx.accel.norm(&chosen) <= 1.0 + 1e-9, "{:?}", chosen);
-        let first = ctx.rollout_accel(&s, &ctx.rollout_set(&s).unwrap_or_default());
+        let first = escape_accel(&ctx, &s, &ctx.rollout_set(&s).unwrap_or_default());
         let (vb, vc) = (ctx.verdict(&s, &base), ctx.verdict(&s, &chosen));
         if jb.timed >= 0.0 && vb.0 {
             prop_assert_eq!(chosen, base);
