@@ -456,8 +456,7 @@ impl Ctx {
     /// escape axis) is projected out, and only what is left along λ is counted, once the body vector is
     /// inside. An exit blocked that way (less than [`EXIT_BLOCKED`] left) takes forever.
     fn exit_time(&self, c: &Active, e: &Eval, s: &PathState) -> f64 {
-        // not entered at all when braking stops short of it (the capped stopping distance)
-        if e.theta - e.stopping(self.alpha_min) >= c.geo.half_angle {
+        if !e.reaches(c.geo.half_angle, self.alpha_min) {
             return 0.0;
         }
         let along = self.exit_share(c, e, s);

@@ -526,8 +526,7 @@ impl Detection {
                     DETECT_PERIOD_S,
                 )
                 .min(c.max_time);
-                // not entered at all when braking stops short of it (the capped stopping distance)
-                let t_out = if e_l.theta - e_l.stopping(alpha_min) >= c.half_angle {
+                let t_out = if !e_l.reaches(c.half_angle, alpha_min) {
                     0.0
                 } else {
                     exit_time(

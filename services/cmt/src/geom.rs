@@ -89,6 +89,14 @@ impl Eval {
         along.min(whole)
     }
 
+    /// Does braking at `alpha` still carry the body vector into a cone of half-angle `half` (inside
+    /// already, or the capped [`Eval::stopping`] distance reaching its edge)? A cone it does not reach
+    /// is not entered, whatever the exit-time estimate of a straight 1-D exit would say.
+    #[inline]
+    pub fn reaches(&self, half: f64, alpha: f64) -> bool {
+        self.theta - self.stopping(alpha) < half
+    }
+
     /// The deceleration the separation really sees when `alpha` is applied along λ ([design]): with a
     /// body acceleration α and the relative rate u = ν − ω, the separation obeys
     /// `θ̈ = α·λ + cot θ · v_t² + (u·c) · v_t` (`v_t` = [`Eval::tangential`], `u·c` = [`Eval::spin`]).
