@@ -198,7 +198,7 @@ pub fn pong_main(run: &str, mode: &str) -> Result<(), String> {
         .map_err(|e| e.to_string())?;
     let ws = crate::bus::waitset().map_err(|e| e.to_string())?;
     let _g = ws
-        .attach_notification(sub.listener())
+        .attach_notification(sub.listener().map_err(|e| e.to_string())?)
         .map_err(|e| format!("{e:?}"))?;
     let until = Instant::now() + Duration::from_secs(600);
     while Instant::now() < until {
@@ -248,7 +248,7 @@ fn pingpong(hop: Hop, n: usize, pace_ns: i64) -> Result<(Histogram<u64>, &'stati
                 .map_err(|e| e.to_string())?;
             let ws = crate::bus::waitset().map_err(|e| e.to_string())?;
             let _g = ws
-                .attach_notification(sub.listener())
+                .attach_notification(sub.listener().map_err(|e| e.to_string())?)
                 .map_err(|e| format!("{e:?}"))?;
             let mut h = hist();
             let mut msg = AcmCommand::default();

@@ -175,7 +175,11 @@ impl Bus {
             .notifier_builder()
             .create()
             .map_err(err(topic))?;
-        Ok(Publisher { p, n })
+        Ok(Publisher {
+            held: std::cell::RefCell::new(None),
+            p,
+            n,
+        })
     }
 
     pub fn subscriber<T: ZeroCopySend + Copy + Debug + 'static>(
@@ -188,12 +192,12 @@ impl Bus {
             .subscriber_builder()
             .create()
             .map_err(err(topic))?;
-        let l = self
-            .event(topic)?
-            .listener_builder()
-            .create()
-            .map_err(err(topic))?;
-        Ok(Subscriber { s, l })
+        Ok(Subscriber {
+            l: std::cell::OnceCell::new(),
+            ev: self.event(topic)?,
+            topic: topic.to_string(),
+            s,
+        })
     }
 
     /// Remove the resources of nodes whose processes died (iceoryx2 only notices dead processes when
@@ -213,23 +217,61 @@ impl Bus {
     }
 }
 
+/// A loaned sample not yet written.
+type Loan<T> =
+    iceoryx2::sample_mut_uninit::SampleMutUninit<ipc::Service, std::mem::MaybeUninit<T>, ()>;
+
 /// Typed publisher that wakes the topic's listeners after each send.
 pub struct Publisher<T: ZeroCopySend + Debug + 'static> {
+    // dropped before the port it was loaned from
+    held: std::cell::RefCell<Option<Loan<T>>>,
     p: IoxPublisher<ipc::Service, T, ()>,
     n: Notifier<ipc::Service>,
 }
 
 impl<T: ZeroCopySend + Copy + Debug + 'static> Publisher<T> {
     pub fn send(&self, v: T) -> Result<(), BusError> {
-        self.p.send_copy(v).map_err(err("send"))?;
+        self.put(v)?;
         self.n.notify().map_err(err("notify"))?;
         Ok(())
     }
 
     /// Publish without waking the listeners (busy-polling consumers).
     pub fn send_quiet(&self, v: T) -> Result<(), BusError> {
-        self.p.send_copy(v).map_err(err("send"))?;
-        Ok(())
+        self.put(v)
+    }
+
+    /// Wake the listeners without publishing (after [`Publisher::send_quiet`]s, at a moment that suits).
+    pub fn notify(&self) -> Result<(), BusError> {
+        self.n.notify().map(|_| ()).map_err(err("notify"))
+    }
+
+    /// Write `v` into the sample [`Publisher::prepare`] loaned, or a fresh loan, and deliver it.
+    fn put(&self, v: T) -> Result<(), BusError> {
+        match self.held.borrow_mut().take() {
+            Some(loan) => loan
+                .write_payload(v)
+                .send()
+                .map(|_| ())
+                .map_err(err("send")),
+            None => self.p.send_copy(v).map(|_| ()).map_err(err("send")),
+        }
+    }
+
+    /// Loan the next send's sample now and write over its memory, so that the send (in a cycle's
+    /// critical path) finds the shared-memory chunk in this CPU's cache and TLB instead of cold from
+    /// the subscriber's CPU. Holds at most one loan; a failed loan is no error (the send loans then).
+    pub fn prepare(&self) {
+        let mut held = self.held.borrow_mut();
+        if held.is_none() {
+            if let Ok(mut loan) = self.p.loan_uninit() {
+                let m = loan.payload_mut();
+                // SAFETY: the pointer covers exactly the `MaybeUninit<T>` payload this loan owns
+                // (size_of::<T>() bytes, aligned for T); any byte pattern is a valid MaybeUninit.
+                unsafe { std::ptr::write_bytes(m.as_mut_ptr().cast::<u8>(), 0, size_of::<T>()) };
+                *held = Some(loan);
+            }
+        }
     }
 
     /// Connect subscribers that joined since the last send and hand them the history, without waking
@@ -247,10 +289,15 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Publisher<T> {
     }
 }
 
-/// Typed subscriber with the topic's listener (for a WaitSet).
+/// Typed subscriber with the topic's listener (for a WaitSet). The listener is made on first use
+/// ([`Subscriber::listener`], [`Subscriber::wait_notified`]): every listener of a topic costs each of
+/// its publishers' sends a system call, so a subscriber that only polls (the recorder's plant states and
+/// timing records, the supervisor's copies) has none.
 pub struct Subscriber<T: ZeroCopySend + Debug + 'static> {
+    l: std::cell::OnceCell<Listener<ipc::Service>>,
+    ev: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    topic: String,
     s: IoxSubscriber<ipc::Service, T, ()>,
-    l: Listener<ipc::Service>,
 }
 
 impl<T: ZeroCopySend + Copy + Debug + 'static> Subscriber<T> {
@@ -266,16 +313,34 @@ impl<T: ZeroCopySend + Copy + Debug + 'static> Subscriber<T> {
     /// Drain pending wake-up notifications (call before reading, so a WaitSet does not fire again for
     /// data already consumed).
     pub fn clear_wakeups(&self) {
-        let _ = self.l.try_wait(|_| {});
+        if let Some(l) = self.l.get() {
+            let _ = l.try_wait(|_| {});
+        }
     }
 
-    pub fn listener(&self) -> &Listener<ipc::Service> {
-        &self.l
+    /// The topic's listener, made now if this subscriber has none yet (notifications sent before
+    /// are not seen: read the topic after attaching it).
+    pub fn listener(&self) -> Result<&Listener<ipc::Service>, BusError> {
+        if let Some(l) = self.l.get() {
+            return Ok(l);
+        }
+        let l = self
+            .ev
+            .listener_builder()
+            .create()
+            .map_err(err(&self.topic))?;
+        Ok(self.l.get_or_init(|| l))
     }
 
-    /// Block until the topic's publisher notifies or `timeout` passes (a signal also ends the wait).
+    /// Block until the topic's publisher notifies or `timeout` passes (a signal also ends the wait);
+    /// without a listener (it could not be made) just sleep for `timeout`.
     pub fn wait_notified(&self, timeout: Duration) {
-        let _ = self.l.timed_wait(|_| {}, timeout);
+        match self.listener() {
+            Ok(l) => {
+                let _ = l.timed_wait(|_| {}, timeout);
+            }
+            Err(_) => std::thread::sleep(timeout),
+        }
     }
 }
 

@@ -622,6 +622,17 @@ fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let p = cfg.period_ns();
     let mut pace = Pace::new(cfg, bus)?;
     for k in pace.start_epoch(cfg)..cfg.cycles {
+        // in real time the command (a function of the epoch alone) is computed and its sample loaned
+        // shortly before the release, so the release sends at once from warm caches
+        let mut ready = None;
+        if !pace.lockstep() {
+            if !sleep_until(bus, cfg.release_ns(k) - spin_window(p)) {
+                break;
+            }
+            ready = Some(sv.acm.command(k, k + 1));
+            out.prepare();
+            tim.prepare();
+        }
         let Some(rel) = pace.release(bus, cfg, k, || {
             out.update_connections();
             tim.connect();
@@ -632,7 +643,8 @@ fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
         for f in inbox.due(k) {
             link.arm(&f);
         }
-        let msgs = link.outgoing(sv.acm.command(k, k + 1), k);
+        let cmd = ready.unwrap_or_else(|| sv.acm.command(k, k + 1));
+        let msgs = link.outgoing(cmd, k);
         let out_t = now_ns();
         for m in msgs {
             out.send(m)?;
@@ -755,14 +767,16 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(
     let tim = bus.publisher::<TimingRecord>(topics::TIMING, record_opts())?;
     let ws = bus::waitset()?;
     let _g1 = ws
-        .attach_notification(acm_s.listener())
+        .attach_notification(acm_s.listener()?)
         .map_err(|e| BusError(format!("{e:?}")))?;
     let _g2 = ws
-        .attach_notification(ivp_s.listener())
+        .attach_notification(ivp_s.listener()?)
         .map_err(|e| BusError(format!("{e:?}")))?;
     let p = cfg.period_ns();
     let mut acm_buf: BTreeMap<u64, AcmCommand> = BTreeMap::new();
     let mut ivp_buf: BTreeMap<u64, VectorSet> = BTreeMap::new();
+    // the last inputs a cycle had, for the warm-up's dry step
+    let (mut last_acm, mut last_vec) = (None::<AcmCommand>, None::<VectorSet>);
     let mut ground: Vec<GroundCommand> = Vec::new();
     let mut result: Option<AvoidResult> = None;
     let (mut acm_gaps, mut ivp_gaps) = (SeqGaps::default(), SeqGaps::default());
@@ -830,6 +844,8 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(
         // so a missing input never holds the CPU for long)
         let spin_len = spin_window(p);
         let spin_from = rel - spin_len;
+        // warm up when the window opens (spinning or not): see `warm`
+        let mut warmed = pace.lockstep();
         loop {
             pace.poll_finished();
             let (acm_done, ivp_done) = (pace.finished(2, k), pace.finished(3, k));
@@ -854,6 +870,15 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(
             if (acm_buf.contains_key(&k) || acm_done) && (ivp_buf.contains_key(&k) || ivp_done) {
                 break;
             }
+            if !warmed && t_now >= spin_from {
+                warmed = true;
+                let vec = ivp_buf.get(&k).or(last_vec.as_ref());
+                warm(&det, &ipc_types_input(k, last_acm.as_ref(), vec, None, &[]));
+                cmd_p.prepare();
+                tel_p.prepare();
+                cp_p.prepare();
+                tim.prepare();
+            }
             let now = now_ns();
             let left = input_deadline - now;
             if left <= 0 {
@@ -863,7 +888,7 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(
                 std::hint::spin_loop();
                 continue;
             }
-            let left = if spin && now < spin_from {
+            let left = if !warmed && now < spin_from {
                 left.min(spin_from - now)
             } else {
                 left
@@ -917,6 +942,8 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(
         let vec = ivp_buf.remove(&k);
         acm_buf.retain(|e, _| *e > k);
         ivp_buf.retain(|e, _| *e > k);
+        last_acm = acm.or(last_acm);
+        last_vec = vec.or(last_vec);
         let avoid = result.filter(|r| r.apply_epoch == k);
         if result.is_some_and(|r| r.apply_epoch <= k) {
             result = None;
@@ -947,7 +974,13 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(
             }
             request_out = Some(out);
         }
-        tel_p.send(o.telemetry)?;
+        // in real time the recorder (a background consumer, woken only by telemetry) is woken after the
+        // cycle: waking it on the other CPU costs about 20 µs of this cycle (measured), not its data
+        if pace.lockstep() {
+            tel_p.send(o.telemetry)?;
+        } else {
+            tel_p.send_quiet(o.telemetry)?;
+        }
         // events are rare: a restarted recorder is handed their history now, not at the next event
         ev_p.connect();
         for e in &o.events {
@@ -967,9 +1000,21 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(
             // an event-driven task wakes when its inputs are complete
             ..timing(0, k, rel, start.max(rel), start, end, dl, cfg.t0_ns)
         })?;
+        if !pace.lockstep() {
+            tel_p.notify()?;
+        }
         k += 1;
     }
     Ok(())
+}
+
+/// Detection's warm-up, shortly before a release in real time: a dry step of a copy of the state on the
+/// last inputs (the output is thrown away), so that the cycle proper finds the code, the state and the
+/// allocator warm instead of evicted by 125 ms of other work; the publishers loan and touch their next
+/// samples the same way ([`crate::bus::Publisher::prepare`]). It runs inside the busy-poll window,
+/// before the release, where the CPU would only spin.
+fn warm(det: &cmt_core::Detection, input: &cmt_core::DetectInput) {
+    std::hint::black_box(det.clone().step(input));
 }
 
 fn ipc_types_input<'a>(
@@ -995,7 +1040,7 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
     let tim = bus.publisher::<TimingRecord>(topics::TIMING, record_opts())?;
     let ws = bus::waitset()?;
     let _g = ws
-        .attach_notification(req_s.listener())
+        .attach_notification(req_s.listener()?)
         .map_err(|e| BusError(format!("{e:?}")))?;
     let mut seq = 0u64;
     let mut inbox = FaultInbox::new(bus)?;
@@ -1136,7 +1181,7 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
     }
     let ws = bus::waitset()?;
     let _g = ws
-        .attach_notification(cmd_s.listener())
+        .attach_notification(cmd_s.listener()?)
         .map_err(|e| BusError(format!("{e:?}")))?;
     let p = cfg.period_ns();
     let mut buf: BTreeMap<u64, CmtCommand> = BTreeMap::new();
@@ -1163,6 +1208,8 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
             std::hint::black_box(plant.clone().step_missing(k));
             out.connect();
             tim.connect();
+            out.prepare();
+            tim.prepare();
         }
         loop {
             pace.poll_finished();
@@ -1358,7 +1405,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     }
     let ws = bus::waitset()?;
     let _g = ws
-        .attach_notification(tel_s.listener())
+        .attach_notification(tel_s.listener()?)
         .map_err(|e| BusError(format!("{e:?}")))?;
     let table = Services::build(sc)
         .map_err(|e| BusError(e.to_string()))?
