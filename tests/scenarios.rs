@@ -77,6 +77,9 @@ fn common(name: &str, rejoins: bool) -> (PathBuf, Value, String) {
         s["rejoin_time_s"]
     );
     checker(name, &dir, if rejoins { &["--rejoin"] } else { &[] });
+    // the paper's engagements leave room for the zero-acceleration wait: the coast guard (which ends
+    // it early only where the first result could no longer stop) has nothing to do in them
+    assert!(!ev.contains("coast guard"), "{name}: the coast guard fired");
     (dir, s, ev)
 }
 

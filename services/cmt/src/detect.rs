@@ -103,6 +103,9 @@ pub struct Detection {
     pending: Option<u64>,
     /// Applying the missing-result fallback until the next result.
     fallback: bool,
+    /// Engaged and coasting at zero acceleration toward the first result (SPEC §5.1), watched by the
+    /// coast guard ([`Detection::coast_unsafe`]).
+    coasting: bool,
     away_s: f64,
     dyn_reported: bool,
     last_acm: Option<AcmCommand>,
@@ -147,6 +150,7 @@ impl Detection {
             a_cmd: Vec3::zeros(),
             pending: None,
             fallback: false,
+            coasting: false,
             away_s: 0.0,
             dyn_reported: false,
             last_acm: None,
@@ -662,6 +666,7 @@ impl Detection {
             self.engaged = true;
             self.a_cmd = Vec3::zeros();
             self.fallback = false;
+            self.coasting = true;
             self.pending = None;
             self.away_s = 0.0;
             self.mode = if any_imminent {
@@ -689,6 +694,33 @@ impl Detection {
                 )
                 .with_names(names.iter()),
             );
+        }
+
+        // the coast guard ([design]): coasting on to the first result must leave it able to stop
+        if self.engaged && self.coasting && !self.fallback {
+            if let Some(s) = state {
+                let apply = self
+                    .pending
+                    .unwrap_or(k.next_multiple_of(AVOID_PERIOD_CYCLES) + AVOID_PERIOD_CYCLES);
+                let l = apply.saturating_sub(k) as f64 * DETECT_PERIOD_S;
+                if let Some(i) = self.coast_unsafe(&evals, s, l, accel_e) {
+                    self.coasting = false;
+                    self.fallback = true;
+                    let name = self.table.slots()[i].c.name;
+                    o.event(
+                        Event::new(
+                            k,
+                            Severity::WarningHi,
+                            EventKind::Imminent,
+                            &format!(
+                                "coast guard: coasting {l} s to the first avoidance result would \
+                                 leave {name} unstoppable; detection's escape until the result"
+                            ),
+                        )
+                        .with_names([&name]),
+                    );
+                }
+            }
         }
 
         if self.engaged && self.fallback {
@@ -832,6 +864,7 @@ impl Detection {
         self.engaged = false;
         self.pending = None;
         self.fallback = false;
+        self.coasting = false;
         self.a_cmd = Vec3::zeros();
         self.away_s = 0.0;
         for s in self.table.slots_mut() {
@@ -841,6 +874,7 @@ impl Detection {
 
     fn apply_result(&mut self, r: &AvoidResult, k: u64, o: &mut DetectOutput) {
         self.fallback = false;
+        self.coasting = false;
         self.results_applied += 1;
         self.a_cmd = v3(&r.accel);
         // the result's mode is valid (checked by validate); PASS is not a mode avoidance can choose
@@ -933,6 +967,39 @@ impl Detection {
             };
         }
         req
+    }
+
+    /// The coast guard ([design], SPEC §5.1): on engagement CMT coasts at zero acceleration until the
+    /// first avoidance result, `l` s from the state `(r, w)` of this cycle, while detection judged ACM's
+    /// path, which may be decelerating; coasting closes faster. The first hard AVOID cone (slot) that
+    /// the coast itself brings within `keep_margin` of its edge, or from whose state at the result no
+    /// brake with the acceleration ellipsoid's full extent along the cone's escape axis stops
+    /// `keep_margin` outside it. Detection's imminence test, with `α_min` and its margins, leaves room
+    /// for the coast in all but such cases (campaign and property runs: see docs/DESIGN.md).
+    fn coast_unsafe(
+        &self,
+        evals: &[ConsEval],
+        (r, w): (Rot, Vec3),
+        l: f64,
+        accel: Ellipsoid,
+    ) -> Option<usize> {
+        let keep = self.params.keep_margin;
+        let zero = Vec3::zeros();
+        let mut path = [(r, 0.0); 4];
+        let mut rj = r;
+        for (j, p) in path.iter_mut().enumerate() {
+            rj = propagate_n(&rj, &w, &zero, l / 4.0, 1).0;
+            *p = (rj, l * (j + 1) as f64 / 4.0);
+        }
+        let (r_l, _) = path[3];
+        self.hard_cones(evals)
+            .find(|(_, g)| {
+                let e = g.eval(&r_l, &w, l);
+                path.iter()
+                    .any(|(rj, t)| g.theta(rj, *t) < g.half_angle + keep)
+                    || e.theta < g.half_angle + e.stopping(accel.max_along(&e.lambda)) + keep
+            })
+            .map(|(i, _)| i)
     }
 
     /// The safe response when avoidance's result is late or invalid while engaged (issue: deadline
@@ -1235,6 +1302,7 @@ impl Detection {
             self.last_acm.is_some(),
             self.last_vectors.is_some(),
             self.ivp_track.is_some(),
+            self.coasting,
         ];
         for (b, on) in bits.iter().enumerate() {
             cp.flags |= (*on as u32) << b;
@@ -1291,6 +1359,7 @@ impl Detection {
         d.mode = Mode::try_from(cp.mode).map_err(|e| e.to_string())?;
         d.engaged = bit(0);
         d.fallback = bit(1);
+        d.coasting = bit(9);
         d.out = bit(2).then_some(cp.out);
         d.next = bit(3).then(|| (rot(&cp.next_q), v3(&cp.next_w)));
         d.a_cmd = v3(&cp.a_cmd);

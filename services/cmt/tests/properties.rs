@@ -546,6 +546,8 @@ struct Stats {
     /// Largest accumulator / T.
     max_timed_ratio: f64,
     timed_entered: u32,
+    /// Runs in which detection's coast guard ended a zero-acceleration wait early.
+    guarded: u32,
     rows: u64,
 }
 
@@ -671,7 +673,17 @@ fn check_run(
     {
         stats.timed_entered += 1;
     }
+    if guarded(run) {
+        stats.guarded += 1;
+    }
     Ok(())
+}
+
+/// Did detection's coast guard fire in this run?
+fn guarded(run: &Run) -> bool {
+    run.events
+        .iter()
+        .any(|e| e.text.as_str().starts_with("coast guard"))
 }
 
 /// The seed source: fixed (the same cases every run, so the suite is deterministic) unless
@@ -695,14 +707,15 @@ fn report(name: &str, s: &Stats, secs: f64) {
     eprintln!(
         "{name}: {} cases, {} rows in {secs:.1} s; avoidance engaged in {} ({} rejoined by the end); \
          closest approach to a hard cone in engaged runs {:.3} mrad; timed cones entered in {} runs, \
-         largest accumulator {:.1} % of T",
+         largest accumulator {:.1} % of T; coast guard in {} runs",
         s.cases,
         s.rows,
         s.engaged,
         s.rejoined,
         s.min_hard_margin * 1e3,
         s.timed_entered,
-        s.max_timed_ratio * 100.0
+        s.max_timed_ratio * 100.0,
+        s.guarded
     );
 }
 
@@ -730,7 +743,7 @@ fn properties_1_to_4(name: &str, class: Class, cases: u32, min_engaged: f64) {
 }
 
 /// One cone — hard or timed, fixed or rotating — under RCS or RWA limits, slews and constant rates within
-/// and beyond the limits. (Surveyed over 11000 seeds: one failure, `known_failure_single_cone_coast_*`.)
+/// and beyond the limits. (Surveyed over 11000 seeds: one failure, now `regression_single_cone_coast_after_engagement`.)
 #[test]
 fn p1_to_p4_single_cone() {
     properties_1_to_4("single cone", Class::Single, 700, 0.2);
@@ -1007,15 +1020,20 @@ fn regression_timed_exit_rate_left_by_perpendicular_rate() {
     assert!(s.timed_entered == 1 && s.max_timed_ratio < 1.0);
 }
 
-/// Open: one hard cone (46.5°), ACM decelerating toward it at the end of a 0.99 °/s slew. Detection
-/// judges ACM's path 4 s ahead with ACM's deceleration, but on engagement CMT coasts at zero acceleration
-/// (SPEC §5.1) until the first result 3.5 s later, closing faster than the path detection judged; the
-/// escape then needs 34.4 mrad with 33.7 left, and the cone is entered by 0.003 mrad at t ≈ 84 s.
-/// (1 failure in 11000 single-cone cases.)
+/// Was a known failure (1 in 11 000 single-cone cases): one hard cone (46.5°), ACM decelerating toward
+/// it at the end of a 0.99 °/s slew. Detection judges ACM's path 4 s ahead with ACM's deceleration, but
+/// on engagement CMT coasts at zero acceleration (SPEC §5.1) until the first result 3.5 s later, closing
+/// faster than the path detection judged; the escape then needed 34.4 mrad with 33.7 left and the cone
+/// was entered by 0.003 mrad at t ≈ 84 s. Fixed by the coast guard (`Detection::coast_unsafe`): it is
+/// what saves this case, so it must have fired.
 #[test]
-#[ignore = "open: coasting after engagement vs detection's decelerating look-ahead (0.003 mrad entry)"]
-fn known_failure_single_cone_coast_after_engagement() {
-    replay(10_565_241_569_471_706_449, Class::Single, None).unwrap();
+fn regression_single_cone_coast_after_engagement() {
+    let case = Case::generate(10_565_241_569_471_706_449, Class::Single);
+    let (run, meta) = run_case(&case, None);
+    let mut s = Stats::new();
+    check_run(&case, &run, &meta, &mut s).unwrap();
+    assert_eq!(s.engaged, 1);
+    assert!(guarded(&run), "the coast guard did not fire");
 }
 
 /// Was a known failure: two closing hard cones on different body vectors (K0 on B1, K2 on B2, RCS, ACM
@@ -1176,6 +1194,9 @@ fn survey() {
         let seed = i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let case = Case::generate(seed, class);
         let (run, meta) = run_case(&case, None);
+        if guarded(&run) {
+            eprintln!("coast guard fired: seed {seed}");
+        }
         if let Err(e) = check_run(&case, &run, &meta, &mut s) {
             fails += 1;
             let mut l = e.lines();
