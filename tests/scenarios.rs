@@ -311,6 +311,13 @@ fn fixed_campaign_findings_hold() {
         for (name, c) in s["constraints"].as_object().unwrap() {
             assert_eq!(c["violated"], false, "{case}: {name} violated");
         }
+        // the liveness findings (SPEC §8.5): stalls in a cusp that never (or too late) rejoined ACM
+        if ["case-000004", "case-003477"].contains(&case) {
+            assert!(
+                s["rejoin_time_s"].is_f64(),
+                "{case}: did not rejoin ACM by the end of the run"
+            );
+        }
         let tool = root().join("../shared/tools/check_run.py");
         if tool.exists() {
             if let Ok(o) = Command::new("python3")

@@ -935,6 +935,20 @@ fn orientation(geo: &Geo, e: &Eval, r: &Rot, goal: &Rot, tau: f64) -> i32 {
     }
 }
 
+/// Are cones `a` and `b` one obstacle for the flow field ([design])? Two cones on the same body vector
+/// whose caps overlap, or leave a gap narrower than `a`'s near distance, are passed round as their union:
+/// the body vector must circulate both in the same sense about their own axes, or the two flows meet
+/// head-on in a cusp of the union and hold it there (campaign case 4: Table 2's cones A and B latched
+/// −1 and +1, CMT stalled 1 mrad from both edges for 1000 s, 2.1 rad from its goal).
+fn joined(ctx: &Ctx, a: &Active, b: &Active, s: &PathState) -> bool {
+    if a.idx == b.idx || (a.geo.b - b.geo.b).norm() > 1e-12 {
+        return false;
+    }
+    let e = a.geo.eval(&s.r, &s.w, s.tau);
+    let apart = a.geo.c_at(s.tau).angle(&b.geo.c_at(s.tau));
+    apart < a.geo.half_angle + b.geo.half_angle + near_distance(ctx, &e, &s.w)
+}
+
 /// Work area of one computation, for diagnostics and tests.
 #[derive(Debug, Clone)]
 pub struct Plan {
@@ -979,20 +993,39 @@ pub fn avoid(req: &AvoidRequest, seq: u64) -> AvoidResult {
     // orientation latches: latched at a constraint's first imminence (ACM path, or CMT's own state near
     // the cone), kept until avoidance ends
     let n = (req.n_constraints as usize).min(MAX_CONSTRAINTS);
-    for i in 0..n {
-        let mut o = req.runtime[i].orientation.signum();
-        if o == 0 {
-            if let Some(c) = ctx.active.iter().find(|c| c.idx == i) {
-                let e = c.geo.eval(&start.r, &start.w, start.tau);
-                let near = e.theta - c.geo.half_angle < near_distance(&ctx, &e, &start.w);
-                if c.acm_imminent || near {
-                    o = orientation(&c.geo, &e, &start.r, &plan.goal.r, start.tau);
-                }
+    let mut lat = [0i32; MAX_CONSTRAINTS];
+    for (l, rt) in lat.iter_mut().zip(&req.runtime[..n]) {
+        *l = rt.orientation.signum();
+    }
+    // the constraints latching now, nearest first: a cone joined to one latched already (or earlier in
+    // this loop) takes its orientation ([`joined`]), the others the goal's
+    let mut now: HVec<(f64, usize), MAX_CONSTRAINTS> = HVec::new();
+    for (j, c) in ctx.active.iter().enumerate() {
+        if lat[c.idx] == 0 {
+            let e = c.geo.eval(&start.r, &start.w, start.tau);
+            let d = e.theta - c.geo.half_angle;
+            if c.acm_imminent || d < near_distance(&ctx, &e, &start.w) {
+                let _ = now.push((d, j));
             }
         }
+    }
+    now.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    for &(_, j) in &now {
+        let c = &ctx.active[j];
+        let o = ctx
+            .active
+            .iter()
+            .find(|x| lat[x.idx] != 0 && joined(&ctx, c, x, &start))
+            .map(|x| lat[x.idx]);
+        lat[c.idx] = o.unwrap_or_else(|| {
+            let e = c.geo.eval(&start.r, &start.w, start.tau);
+            orientation(&c.geo, &e, &start.r, &plan.goal.r, start.tau)
+        });
+    }
+    for (i, o) in lat.iter().enumerate().take(n) {
         out.latches[out.n_latches as usize] = Latch {
             name: req.constraints[i].name,
-            orientation: o,
+            orientation: *o,
             _pad: 0,
         };
         out.n_latches += 1;
@@ -1215,7 +1248,14 @@ fn flow_rate(ctx: &Ctx, s: &PathState, goal: &Goal, speed: f64, tangential: bool
         let o = if c.orientation != 0 {
             c.orientation
         } else {
-            orientation(&c.geo, &e, &s.r, &goal.r, s.tau)
+            // not latched yet: as it will latch ([`avoid`]'s latches)
+            ctx.active
+                .iter()
+                .find(|x| x.orientation != 0 && joined(ctx, c, x, s))
+                .map_or_else(
+                    || orientation(&c.geo, &e, &s.r, &goal.r, s.tau),
+                    |x| x.orientation,
+                )
         } as f64;
         flow += e.circulation(&c.geo.b) * (o * wgt);
         if d < df {

@@ -881,3 +881,79 @@ fn a_cone_ahead_in_a_cusp_is_planned_for_beyond_its_own_near_distance() {
     assert_eq!(lone.planned_hard(&s), 0);
     assert!(lone.jointly_unsaved(&s, lone.p.keep_margin).is_empty());
 }
+
+// ---------------------------------------------------------------------------------------------------
+// orientation latches (SPEC §5.4)
+
+/// A request with CMT at rest at the identity attitude and two hard cones on body vector x̂: A (30°)
+/// about `c_a`, latched `o_a`, and B (45°) about `c_b`, not latched yet; ACM (the goal) at `goal`.
+fn two_cone_request(c_a: Vec3, c_b: Vec3, o_a: i32, goal: Rot) -> AvoidRequest {
+    use crate::workload::{entry, limits_rcs, World};
+    let world = World {
+        inertial: vec![
+            ("CA".into(), c_a, Vec3::zeros()),
+            ("CB".into(), c_b, Vec3::zeros()),
+        ],
+        body: vec![("X".into(), Vec3::x())],
+    };
+    let k = 16 * 10;
+    let at_rest = AttitudeState {
+        q: [0.0, 0.0, 0.0, 1.0],
+        w: [0.0; 3],
+        a: [0.0; 3],
+    };
+    let mut req = AvoidRequest {
+        header: Header::new(k, 1),
+        apply_epoch: k + AVOID_PERIOD_CYCLES,
+        cmt: at_rest,
+        acm: AttitudeState {
+            q: quat(&goal),
+            ..at_rest
+        },
+        vectors: world.vectors(k),
+        n_constraints: 2,
+        _pad: 0,
+        constraints: [Default::default(); MAX_CONSTRAINTS],
+        runtime: [ConstraintRuntime::default(); MAX_CONSTRAINTS],
+        limits: limits_rcs(),
+        params: CmtParams::default(),
+        away_s: 0.0,
+        dynamic_violation: 0,
+        _pad2: 0,
+    };
+    req.constraints[0] = entry("A", "CA", "X", 30.0, 0.0, 0.0);
+    req.constraints[1] = entry("B", "CB", "X", 45.0, 0.0, 0.0);
+    req.runtime[0].orientation = o_a;
+    req
+}
+
+/// The orientation the goal alone would give cone `i` of `req` at its start state.
+fn goal_orientation(req: &AvoidRequest, i: usize) -> i32 {
+    let (plan, ctx, s) = plan(req).unwrap();
+    let c = ctx.active.iter().find(|c| c.idx == i).unwrap();
+    let e = c.geo.eval(&s.r, &s.w, s.tau);
+    orientation(&c.geo, &e, &s.r, &plan.goal.r, s.tau)
+}
+
+#[test]
+fn a_cone_joining_a_latched_one_on_the_same_body_vector_takes_its_orientation() {
+    // x̂ 0.5 mrad outside B; A's cap overlaps B's (axes 60° apart, half-angles 30° and 45°), 75° from x̂;
+    // the goal 170° round z, beyond both
+    let az = |a: f64| Vec3::new(deg(a).cos(), deg(a).sin(), 0.0);
+    let c_b = az(45.0 + 0.0005f64.to_degrees());
+    let goal = exp_rot(&(Vec3::z() * deg(170.0)));
+    let g = goal_orientation(&two_cone_request(az(105.0), c_b, 1, goal), 1);
+    // A latched against what the goal alone would give B: B takes A's sense, A keeps it
+    let res = avoid(&two_cone_request(az(105.0), c_b, -g, goal), 1);
+    assert_eq!(res.latches[1].orientation, -g, "B follows A, not the goal");
+    assert_eq!(res.latches[0].orientation, -g, "A keeps its latch");
+    // A far across the sky (a 90° gap between the caps): B latches on its own, toward the goal
+    let g = goal_orientation(&two_cone_request(az(-120.0), c_b, 1, goal), 1);
+    for o_a in [1, -1] {
+        let res = avoid(&two_cone_request(az(-120.0), c_b, o_a, goal), 1);
+        assert_eq!(
+            res.latches[1].orientation, g,
+            "far cones latch on their own"
+        );
+    }
+}
