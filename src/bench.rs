@@ -923,6 +923,53 @@ fn verdict(ok: bool) -> &'static str {
 }
 
 /// BENCH.md from bench.json.
+/// The report's account of a missed latency target, from this run's own numbers (empty when both are
+/// met): what the ACM → controller path is made of against its physical floor, and where detection's
+/// response under load went.
+fn why_missed(j: &Value, ratio: f64, resp: f64) -> String {
+    let f = |v: &Value| v.as_f64().unwrap_or(f64::NAN);
+    let ipc = &j["ipc"];
+    let mut s = String::new();
+    if ratio.is_nan() || ratio > 2.5 {
+        let hop = f(&ipc["raw_event_one_way_us"]["p99"]);
+        let poll = f(&ipc["raw_poll_one_way_us"]["p99"]);
+        let cycle = f(&j["compute"]["detect_cycle_10_constraints_us"]);
+        let floor = poll + cycle + hop;
+        s.push_str(&format!(
+            "\nWhy ACM → controller is missed: the path is two hops and detection's cycle — ACM → detection \
+             p99 {} µs (busy-polled; the raw polled hop: {} µs), detection → controller p99 {} µs (a wake of \
+             the controller after most of a period asleep; the back-to-back raw event hop: {} µs). With \
+             every part warm the floor is one polled hop, the detection cycle ({} µs in process) and one \
+             event hop: {:.1} µs, {:.2} × one raw event hop; the rest is what the 125 ms cadence leaves \
+             cold (the raw hop paced at one ping per period: p99 {} µs, {:.2} × of it here).\n",
+            us(&ipc["acm_to_detect_us"]["p99"]),
+            us(&ipc["raw_poll_one_way_us"]["p99"]),
+            us(&ipc["detect_to_controller_us"]["p99"]),
+            us(&ipc["raw_event_one_way_us"]["p99"]),
+            us(&j["compute"]["detect_cycle_10_constraints_us"]),
+            floor,
+            floor / hop,
+            us(&ipc["raw_event_paced_one_way_us"]["p99"]),
+            f(&ipc["acm_to_controller_p99_over_raw_event_paced_p99"]),
+        ));
+    }
+    if resp.is_nan() || resp > 300.0 {
+        let d = &j["conditions"]["fifo-load"]["tasks"]["detect"];
+        s.push_str(&format!(
+            "\nWhy detection's response is missed: under SCHED_FIFO with load, wake-up (release → inputs \
+             complete) p50/p99 {} / {} µs, execution p50/p99 {} / {} µs, response p99 {} µs; a cycle \
+             whose wake-up alone is far beyond its execution is a stall outside the task (its \
+             producers woke late too: see the per-task table).\n",
+            us(&d["wake_latency_us"]["p50"]),
+            us(&d["wake_latency_us"]["p99"]),
+            us(&d["exec_us"]["p50"]),
+            us(&d["exec_us"]["p99"]),
+            us(&d["response_us"]["p99"]),
+        ));
+    }
+    s
+}
+
 fn report(j: &Value) -> String {
     let mut s = String::new();
     let m = &j["machine"];
@@ -1004,6 +1051,7 @@ fn report(j: &Value) -> String {
     ] {
         s.push_str(&format!("| {t} | {v} | {} |\n", verdict(ok)));
     }
+    s.push_str(&why_missed(j, ratio, resp));
     s.push_str(&format!(
         "\n## One hop: raw iceoryx2 ping-pong (same run)\n\nACM → controller p99 is {:.2} × the paced raw hop's p99.\n\n| placement | policy | p50 µs | p99 µs | p99.9 µs | max µs | n |\n|---|---|---|---|---|---|---|\n",
         ipc["acm_to_controller_p99_over_raw_event_paced_p99"].as_f64().unwrap_or(f64::NAN)

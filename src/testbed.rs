@@ -612,6 +612,14 @@ fn service(name: &str, dir: &Path) -> Result<(), String> {
     r.map_err(|e| e.to_string())
 }
 
+/// A service whose cycles are over leaves SCHED_FIFO before its ports and node drop: the controller's
+/// teardown at priority 85 on detection's CPU had made detection's last cycle 1.6–1.8 ms long.
+fn step_down() {
+    let p = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain syscall on this process with a valid parameter struct; failure changes nothing.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &p) };
+}
+
 fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
     let sv = Services::build(sc).map_err(|e| BusError(e.to_string()))?;
     let out = bus.publisher::<AcmCommand>(topics::ACM, source_opts())?;
@@ -655,6 +663,8 @@ fn run_acm(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
             ..timing(2, k, rel, wake, wake, end, pace.deadline(rel, p), cfg.t0_ns)
         })?;
     }
+    // before the ports drop
+    step_down();
     Ok(())
 }
 
@@ -703,6 +713,8 @@ fn run_ivp(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
             )
         })?;
     }
+    // before the ports drop
+    step_down();
     Ok(())
 }
 
@@ -1005,6 +1017,8 @@ fn run_detect(cfg: &RunConfig, sc: &Scenario, bus: &Bus, spin: bool) -> Result<(
         }
         k += 1;
     }
+    // before the ports drop
+    step_down();
     Ok(())
 }
 
@@ -1121,6 +1135,8 @@ fn run_avoid(cfg: &RunConfig, bus: &Bus) -> Result<(), BusError> {
             )
         })?;
     }
+    // before the ports drop
+    step_down();
     Ok(())
 }
 
@@ -1270,6 +1286,8 @@ fn run_plant(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> 
             )
         })?;
     }
+    // before the ports drop
+    step_down();
     Ok(())
 }
 

@@ -109,6 +109,19 @@ fn quick_bench_writes_a_well_formed_report() {
     ] {
         assert!(md.contains(s), "BENCH.md lacks {s}");
     }
+    // a missed latency target comes with the report's account of it, a met one without
+    let ratio = num(&j, "ipc.acm_to_controller_p99_over_raw_event_p99");
+    assert_eq!(
+        md.contains("Why ACM → controller is missed"),
+        ratio > 2.5,
+        "ratio {ratio}"
+    );
+    let resp = num(&j, "conditions.fifo-load.tasks.detect.response_us.p99");
+    assert_eq!(
+        md.contains("Why detection's response is missed"),
+        resp > 300.0,
+        "response p99 {resp}"
+    );
     for p in ["latency.png", "response.png"] {
         let d = cmt::plot::png_dimensions(&out.join(p));
         assert!(d.is_some_and(|(w, h)| w > 100 && h > 100), "{p}: {d:?}");
