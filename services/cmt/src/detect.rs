@@ -984,20 +984,19 @@ impl Detection {
         accel: Ellipsoid,
     ) -> Option<usize> {
         let keep = self.params.keep_margin;
-        let zero = Vec3::zeros();
-        let mut path = [(r, 0.0); 4];
-        let mut rj = r;
-        for (j, p) in path.iter_mut().enumerate() {
-            rj = propagate_n(&rj, &w, &zero, l / 4.0, 1).0;
-            *p = (rj, l * (j + 1) as f64 / 4.0);
-        }
-        let (r_l, _) = path[3];
+        let coast = AttitudeState {
+            q: quat(&r),
+            w: arr(&w),
+            a: [0.0; 3],
+        };
+        let path = acm_samples(&coast, l);
+        let (r_l, _) = path[4];
         self.hard_cones(evals)
             .find(|(_, g)| {
                 let e = g.eval(&r_l, &w, l);
-                path.iter()
-                    .any(|(rj, t)| g.theta(rj, *t) < g.half_angle + keep)
-                    || e.theta < g.half_angle + e.stopping(accel.max_along(&e.lambda)) + keep
+                let touched =
+                    (1..5).any(|j| g.theta(&path[j].0, l * j as f64 / 4.0) < g.half_angle + keep);
+                touched || e.theta < g.half_angle + e.stopping(accel.max_along(&e.lambda)) + keep
             })
             .map(|(i, _)| i)
     }
@@ -1183,7 +1182,8 @@ const COAST_SAMPLE_S: f64 = 0.5;
 /// [`coast_clear`]): up to one avoidance period waiting for the next request, one for the result.
 pub const MERGE_COAST_S: f64 = 2.0 * ipc_types::AVOID_PERIOD_S;
 
-/// ACM's path sampled at 0, L/4, …, L with its constant acceleration (SPEC §4.1).
+/// ACM's path sampled at 0, L/4, …, L with its constant acceleration (SPEC §4.1); with zero
+/// acceleration, the coast guard's path ([`Detection::coast_unsafe`]).
 fn acm_samples(acm: &AttitudeState, lookahead: f64) -> [(Rot, Vec3); 5] {
     let mut r = rot(&acm.q);
     let mut w = v3(&acm.w);
