@@ -940,13 +940,13 @@ fn orientation(geo: &Geo, e: &Eval, r: &Rot, goal: &Rot, tau: f64) -> i32 {
 /// the body vector must circulate both in the same sense about their own axes, or the two flows meet
 /// head-on in a cusp of the union and hold it there (campaign case 4: Table 2's cones A and B latched
 /// −1 and +1, CMT stalled 1 mrad from both edges for 1000 s, 2.1 rad from its goal).
-fn joined(ctx: &Ctx, a: &Active, b: &Active, s: &PathState) -> bool {
+/// `e` is `a` evaluated at `s`.
+fn joined(ctx: &Ctx, a: &Active, e: &Eval, b: &Active, s: &PathState) -> bool {
     if a.idx == b.idx || (a.geo.b - b.geo.b).norm() > 1e-12 {
         return false;
     }
-    let e = a.geo.eval(&s.r, &s.w, s.tau);
     let apart = a.geo.c_at(s.tau).angle(&b.geo.c_at(s.tau));
-    apart < a.geo.half_angle + b.geo.half_angle + near_distance(ctx, &e, &s.w)
+    apart < a.geo.half_angle + b.geo.half_angle + near_distance(ctx, e, &s.w)
 }
 
 /// Work area of one computation, for diagnostics and tests.
@@ -999,28 +999,25 @@ pub fn avoid(req: &AvoidRequest, seq: u64) -> AvoidResult {
     }
     // the constraints latching now, nearest first: a cone joined to one latched already (or earlier in
     // this loop) takes its orientation ([`joined`]), the others the goal's
-    let mut now: HVec<(f64, usize), MAX_CONSTRAINTS> = HVec::new();
+    let mut now: HVec<(f64, usize, Eval), MAX_CONSTRAINTS> = HVec::new();
     for (j, c) in ctx.active.iter().enumerate() {
         if lat[c.idx] == 0 {
             let e = c.geo.eval(&start.r, &start.w, start.tau);
             let d = e.theta - c.geo.half_angle;
             if c.acm_imminent || d < near_distance(&ctx, &e, &start.w) {
-                let _ = now.push((d, j));
+                let _ = now.push((d, j, e));
             }
         }
     }
     now.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    for &(_, j) in &now {
-        let c = &ctx.active[j];
+    for (_, j, e) in &now {
+        let c = &ctx.active[*j];
         let o = ctx
             .active
             .iter()
-            .find(|x| lat[x.idx] != 0 && joined(&ctx, c, x, &start))
+            .find(|x| lat[x.idx] != 0 && joined(&ctx, c, e, x, &start))
             .map(|x| lat[x.idx]);
-        lat[c.idx] = o.unwrap_or_else(|| {
-            let e = c.geo.eval(&start.r, &start.w, start.tau);
-            orientation(&c.geo, &e, &start.r, &plan.goal.r, start.tau)
-        });
+        lat[c.idx] = o.unwrap_or_else(|| orientation(&c.geo, e, &start.r, &plan.goal.r, start.tau));
     }
     for (i, o) in lat.iter().enumerate().take(n) {
         out.latches[out.n_latches as usize] = Latch {
@@ -1251,7 +1248,7 @@ fn flow_rate(ctx: &Ctx, s: &PathState, goal: &Goal, speed: f64, tangential: bool
             // not latched yet: as it will latch ([`avoid`]'s latches)
             ctx.active
                 .iter()
-                .find(|x| x.orientation != 0 && joined(ctx, c, x, s))
+                .find(|x| x.orientation != 0 && joined(ctx, c, &e, x, s))
                 .map_or_else(
                     || orientation(&c.geo, &e, &s.r, &goal.r, s.tau),
                     |x| x.orientation,
