@@ -21,6 +21,8 @@ pub const AVOID_PERIOD_CYCLES: u64 = 16;
 pub const AVOID_PERIOD_S: f64 = DETECT_PERIOD_S * AVOID_PERIOD_CYCLES as f64;
 /// Capacity of the celestial constraint table (SPEC §3.2).
 pub const MAX_CONSTRAINTS: usize = 10;
+/// Most waypoints of a route between CMT's state and its goal (the goal is not one of them).
+pub const MAX_WAYPOINTS: usize = 8;
 /// Capacity of the inertial vector table.
 pub const MAX_INERTIAL: usize = 16;
 /// Capacity of the body vector table.

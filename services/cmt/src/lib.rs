@@ -7,6 +7,7 @@
 pub mod avoid;
 pub mod detect;
 pub mod geom;
+pub mod route;
 pub mod table;
 pub mod workload;
 
