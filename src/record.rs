@@ -216,6 +216,7 @@ impl Recorder {
             );
         }
         h.push_str(",flags,controller,rate_ratio,accel_ratio,imminent,dynamic_violation,gap");
+        h.push_str(",goal_err,route_left,route_wp");
         writeln!(tel, "{h}")?;
         let ev = LineLog::create(&dir.join("events.jsonl"))?;
         Ok(Recorder::new(info, tel, ev))
@@ -556,6 +557,19 @@ impl Recorder {
             tel.dynamic_violation,
             gap as u8
         );
+        // the route columns: empty while passing ACM through, or without a route
+        for x in [tel.goal_err, tel.route_left] {
+            if x.is_finite() {
+                let _ = write!(l, ",{x}");
+            } else {
+                l.push(',');
+            }
+        }
+        if tel.route_wp >= 0 {
+            let _ = write!(l, ",{}", tel.route_wp);
+        } else {
+            l.push(',');
+        }
         writeln!(self.tel, "{l}")?;
         let _ = set;
         if tel.cmd.flags & ipc_types::cmd_flags::LIMITS_TRANSIENT != 0 {
@@ -612,7 +626,7 @@ impl Recorder {
             for _ in 2..ncols {
                 l.push(',');
             }
-            l.push_str(",1");
+            l.push_str(",1,,,");
             return writeln!(self.tel, "{l}");
         };
         let dt = (epoch as f64 - t.header.epoch as f64) * DETECT_PERIOD_S;

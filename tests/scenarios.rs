@@ -141,15 +141,93 @@ fn single_cone_park_timed_leaves_in_time() {
 
 #[test]
 fn table2() {
-    let (_, s, _) = common("table2", true);
+    let (_, s, ev) = common("table2", true);
     let (a, b) = (margin_mrad(&s, "A"), margin_mrad(&s, "B"));
-    // paper: 0.3 mrad from A, 18.3 from B, never inside; 47 of 50 s in C; merge ~750 s
+    // paper: 0.3 mrad from A, 18.3 from B, never inside; 47 of 50 s in C; merge ~750 s. The route goes
+    // round A on the side away from B (B never approached) and through C within its time
     assert!((0.0..5.0).contains(&a), "A margin {a}");
-    assert!((0.0..30.0).contains(&b), "B margin {b}");
+    assert!(b >= 0.0, "B margin {b}");
     let c = time_inside(&s, "C");
-    assert!(c > 40.0 && c <= 50.0, "C time {c}");
+    assert!(c <= 50.0 - 1.0, "C time {c}");
     let rejoin = s["rejoin_time_s"].as_f64().unwrap();
-    assert!(rejoin < 1000.0, "rejoin {rejoin}");
+    assert!(rejoin < 750.0, "rejoin {rejoin}");
+    assert!(ev.contains("\"route_planned\""));
+}
+
+/// The events of one kind, parsed.
+fn events_of(ev: &str, kind: &str) -> Vec<Value> {
+    ev.lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|e| e["kind"] == kind)
+        .collect()
+}
+
+/// A scenario the local laws alone hover in (CLEAR/CIRCULATE chatter next to overlapping cones, or in
+/// and out of a timed cone) until the DROP/KEEP timer demotes: with the route it rejoins, with no
+/// demotion and no stall, within a bound far below the timeout.
+fn rejoins_by_route(name: &str, bound_s: f64) {
+    let (dir, s, ev) = common(name, true);
+    route_columns_follow_the_route(&dir);
+    let rejoin = s["rejoin_time_s"].as_f64().unwrap();
+    assert!(rejoin < bound_s, "{name}: rejoin {rejoin}");
+    assert!(events_of(&ev, "demotion").is_empty(), "{name} demoted");
+    assert!(events_of(&ev, "stall").is_empty(), "{name} stalled");
+    assert!(
+        !events_of(&ev, "route_planned").is_empty(),
+        "{name}: no route"
+    );
+    for c in s["constraints"].as_object().unwrap().values() {
+        assert_eq!(c["violated"], Value::Bool(false));
+    }
+}
+
+/// The route columns, last in telemetry.csv: empty while passing ACM through; while engaged, from the
+/// first avoidance result on, the goal error, what is left of the route (never less than the goal
+/// error: the route is never shorter than the direct arc) and the waypoints ahead, some row heading for
+/// a waypoint.
+fn route_columns_follow_the_route(dir: &Path) {
+    let text = std::fs::read_to_string(dir.join("telemetry.csv")).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(
+        head[head.len() - 3..],
+        ["goal_err", "route_left", "route_wp"]
+    );
+    let mode = head.iter().position(|c| *c == "mode").unwrap();
+    let (mut via_waypoint, mut routed) = (0, false);
+    for l in lines {
+        let row: Vec<&str> = l.split(',').collect();
+        let last = &row[row.len() - 3..];
+        if row[mode] == "PASS" {
+            assert_eq!(last, ["", "", ""], "{l}");
+            routed = false;
+            continue;
+        }
+        // the coast to the first result has no route yet
+        if !routed && last[0].is_empty() {
+            continue;
+        }
+        routed = true;
+        let (err, left): (f64, f64) = (last[0].parse().unwrap(), last[1].parse().unwrap());
+        assert!(left >= err - 1e-12, "route left {left} < goal error {err}");
+        via_waypoint += (last[2].parse::<u32>().unwrap() > 0) as u32;
+    }
+    assert!(via_waypoint > 0, "no row heading for a waypoint");
+}
+
+#[test]
+fn route_overlap_pair_rejoins_round_the_union() {
+    rejoins_by_route("route_overlap_pair", 600.0);
+}
+
+#[test]
+fn route_sun_timed_rejoins_without_demotion() {
+    rejoins_by_route("route_sun_timed", 600.0);
+}
+
+#[test]
+fn route_three_timed_rejoins_without_demotion() {
+    rejoins_by_route("route_three_timed", 600.0);
 }
 
 #[test]
@@ -208,6 +286,17 @@ fn dropkeep_ring_demotes_then_rejoins() {
     }
     assert!(names.contains(&"sun_drop") && !names.contains(&"sun_keep"));
     assert_eq!(e["severity"], "WARNING_HI");
+    // the timer ran because no route exists, and the events say so
+    let why = e["message"].as_str().unwrap();
+    assert!(why.contains("no route to it exists"), "{why}");
+    let none = events_of(&ev, "no_route");
+    assert!(!none.is_empty(), "no no_route event");
+    assert!(
+        none[0]["message"].as_str().unwrap().contains("ring1"),
+        "{}",
+        none[0]
+    );
+    assert!(none[0]["t"].as_f64() < e["t"].as_f64());
     // no ring cone entered before the demotion
     for k in 1..=6 {
         assert!(margin_mrad(&s, &format!("ring{k}")) >= 0.0);

@@ -142,6 +142,7 @@ fn lockstep_run_equals_sim_byte_for_byte() {
         "tests/data/short_cone.toml",
         "tests/data/short_dynamic.toml",
         "tests/data/lockstep_faults.toml",
+        "tests/data/lockstep_route.toml",
     ] {
         let (name, s_dir, r_dir) = sim_and_run_dirs(sc, "ls");
         sim(sc, &s_dir);
@@ -167,6 +168,14 @@ fn lockstep_run_equals_sim_byte_for_byte() {
             }
             assert!(ev.contains("detection restarted: resumed from its checkpoint"));
             assert!(ev.contains("plant restarted: resumed from its state"));
+        }
+        if name == "lockstep_route" {
+            // both killed while a waypoint of the route was followed
+            let ev = std::fs::read_to_string(r_dir.join("events.jsonl")).unwrap();
+            for p in ["avoid", "detect"] {
+                assert!(ev.contains(&format!("process {p} (pid")), "{p}: no restart");
+            }
+            assert!(ev.contains("detection restarted: resumed from its checkpoint"));
         }
     }
 }

@@ -244,7 +244,21 @@ code_enum!(
         CommandAccepted = 6 => "command_accepted", CommandRejected = 7 => "command_rejected",
         Engaged = 8 => "avoidance_engaged", Rejoined = 9 => "rejoined", MessageRejected = 10 => "message_rejected",
         ControllerSwitch = 11 => "controller_switch", GoalNotCompliant = 12 => "goal_not_compliant",
-        TimedEntry = 13 => "timed_entry", TimedExit = 14 => "timed_exit", Info = 15 => "info"
+        TimedEntry = 13 => "timed_entry", TimedExit = 14 => "timed_exit", Info = 15 => "info",
+        RoutePlanned = 16 => "route_planned", Stall = 17 => "stall", NoRoute = 18 => "no_route"
+    }
+);
+code_enum!(
+    /// What avoidance knows of the way to its goal ([`Route`]).
+    RouteStatus, "route status" {
+        None = 0 => "none", Planned = 1 => "planned", NoRoute = 2 => "no_route", Unknown = 3 => "unknown"
+    }
+);
+code_enum!(
+    /// What a result's route did this cycle (detection turns it into an event).
+    RouteEvent, "route event" {
+        None = 0 => "none", Planned = 1 => "planned", Stall = 2 => "stall", NoRoute = 3 => "no_route",
+        Unknown = 4 => "unknown"
     }
 );
 code_enum!(
@@ -530,7 +544,7 @@ impl Limits {
 
 /// CMT tuning parameters; all commandable (`[cmt]` in the scenario, `PARAM` ground command).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("cmt.CmtParams.v1")]
+#[type_name("cmt.CmtParams.v2")]
 #[repr(C)]
 pub struct CmtParams {
     /// Approach-law gain K, 1/s (Cassini 0.05).
@@ -553,7 +567,18 @@ pub struct CmtParams {
     pub drop_timeout_s: f64,
     /// Gain of Circulate's radial term that holds the follow distance, 1/s.
     pub radial_gain: f64,
+    /// Gain of the final approach on the attitude error, 1/s (v2): the approach speed near the goal is
+    /// at least this times the error angle, on top of the paper's `k_gain` law; 0 keeps the paper's
+    /// law alone.
+    pub approach_gain: f64,
+    /// 1: the global route planner steers avoidance; 0: the local laws alone, as in the paper (v2).
+    pub route_planner: f64,
 }
+
+/// Default final-approach gain, 1/s: with the 2 s avoidance cycle the discrete loop near the goal has
+/// poles `z² − (1 − g) z + g` with `g = approach_gain·Δ/2`, a double real pole at `g = 3 − 2√2` (critical
+/// damping: the error falls by 0.414 per cycle without overshoot).
+pub const APPROACH_GAIN: f64 = 3.0 - 2.0 * std::f64::consts::SQRT_2;
 
 impl Default for CmtParams {
     fn default() -> Self {
@@ -568,6 +593,8 @@ impl Default for CmtParams {
             goal_tolerance: 1.0e-3,
             drop_timeout_s: 1800.0,
             radial_gain: 0.1,
+            approach_gain: APPROACH_GAIN,
+            route_planner: 1.0,
         }
     }
 }
@@ -581,7 +608,8 @@ code_enum!(
         KeepMargin = 3 => "keep_margin_mrad", FollowMargin = 4 => "follow_margin_mrad",
         TimedMarginS = 5 => "timed_margin_s", MergeAngle = 6 => "merge_angle_mrad",
         GoalTolerance = 7 => "goal_tolerance_mrad", DropTimeoutS = 8 => "drop_timeout_s",
-        RadialGain = 9 => "radial_gain"
+        RadialGain = 9 => "radial_gain", ApproachGain = 10 => "approach_gain",
+        RoutePlanner = 11 => "route_planner"
     }
 );
 
@@ -655,9 +683,53 @@ pub struct ConstraintRuntime {
     pub orientation: i32,
 }
 
+/// The global route avoidance follows and the state of its progress watch ([design]): it travels from
+/// each avoidance result to the next request, as the latches and the DROP/KEEP timer do, so avoidance
+/// keeps no state of its own and a restarted avoidance process continues on the same route.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("cmt.Route.v1")]
+#[repr(C)]
+pub struct Route {
+    /// [`RouteStatus`] code.
+    pub status: u32,
+    /// Waypoints between CMT and the goal (the goal itself is not one).
+    pub n_waypoints: u32,
+    /// Index of the waypoint being followed; `n_waypoints`: the goal itself.
+    pub next: u32,
+    /// [`RouteEvent`] code of the result that carries it.
+    pub event: u32,
+    /// Waypoint attitudes, inertial-to-body.
+    pub waypoints: [[f64; 4]; MAX_WAYPOINTS],
+    /// The goal the route ends at (the goal of the computation that carries it), inertial-to-body.
+    pub goal_q: [f64; 4],
+    /// Fingerprint of the cones planned around (table slots, vectors, sizes, types).
+    pub cones: u64,
+    /// Epoch of the computation that planned it.
+    pub planned_epoch: u64,
+    /// Length of the route from the waypoint followed to the goal, rad.
+    pub tail: f64,
+    /// Route left from CMT's predicted state: the angle to the waypoint followed plus `tail`, rad.
+    pub left: f64,
+    /// Least `left` since the progress watch was last reset, and the epoch it was reached.
+    pub best_left: f64,
+    pub best_epoch: u64,
+    /// CLEAR <-> CIRCULATE alternations, decaying with the chatter time constant.
+    pub chatter: f64,
+    /// [`Mode`] code of the last result.
+    pub last_mode: u32,
+    /// Stalls since the route last made progress.
+    pub stalls: u32,
+    /// Work units the last plan took, and the lattice level its route was found on (0 = direct).
+    pub work: u32,
+    pub level: u32,
+    /// 1 when the route passes through timed cones (within their remaining time).
+    pub through_timed: u32,
+    pub _pad: u32,
+}
+
 /// Detection → avoidance: everything one avoidance computation needs (avoidance keeps no state).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("cmt.AvoidRequest.v1")]
+#[type_name("cmt.AvoidRequest.v2")]
 #[repr(C)]
 pub struct AvoidRequest {
     /// Epoch of release.
@@ -680,6 +752,8 @@ pub struct AvoidRequest {
     /// 1 when ACM's command is dynamically unrealizable this cycle.
     pub dynamic_violation: u32,
     pub _pad2: u32,
+    /// The route of the last result (v2).
+    pub route: Route,
 }
 
 /// Orientation latch for one constraint, by name (the table may change while a result is in flight).
@@ -694,7 +768,7 @@ pub struct Latch {
 
 /// Avoidance → detection: one acceleration command for the 2 s interval starting at `apply_epoch`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("cmt.AvoidResult.v1")]
+#[type_name("cmt.AvoidResult.v2")]
 #[repr(C)]
 pub struct AvoidResult {
     pub header: Header,
@@ -717,6 +791,10 @@ pub struct AvoidResult {
     pub latches: [Latch; MAX_CONSTRAINTS],
     /// Updated away-from-goal timer, s.
     pub away_s: f64,
+    /// The route, updated (v2).
+    pub route: Route,
+    /// What the route's event says (v2).
+    pub note: Text,
 }
 
 impl AvoidResult {
@@ -730,9 +808,36 @@ impl AvoidResult {
         finite(&self.accel, "avoidance acceleration")?;
         finite(&self.goal_q, "avoidance goal")?;
         finite(&[self.away_s, self.goal_error], "avoidance result")?;
+        self.route.validate()?;
         Mode::try_from(self.mode).map_err(MsgError::Code)?;
         if self.n_latches as usize > MAX_CONSTRAINTS {
             return Err(MsgError::Count("latch", self.n_latches));
+        }
+        Ok(())
+    }
+}
+
+impl Route {
+    /// Codes in range, counts within capacity, numbers finite, waypoints and goal unit quaternions.
+    pub fn validate(&self) -> Result<(), MsgError> {
+        RouteStatus::try_from(self.status).map_err(MsgError::Code)?;
+        RouteEvent::try_from(self.event).map_err(MsgError::Code)?;
+        if self.n_waypoints as usize > MAX_WAYPOINTS {
+            return Err(MsgError::Count("waypoint", self.n_waypoints));
+        }
+        if self.next > self.n_waypoints {
+            return Err(MsgError::Count("route waypoint index", self.next));
+        }
+        finite(
+            &[self.tail, self.left, self.best_left, self.chatter],
+            "route",
+        )?;
+        if self.status == RouteStatus::None.code() {
+            return Ok(());
+        }
+        unit(&self.goal_q, "route goal")?;
+        for w in &self.waypoints[..self.n_waypoints as usize] {
+            unit(w, "route waypoint")?;
         }
         Ok(())
     }
@@ -794,7 +899,7 @@ pub struct PlantState {
 
 /// Detection's per-cycle telemetry: what the recorder writes as one row.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("cmt.DetectTelemetry.v1")]
+#[type_name("cmt.DetectTelemetry.v2")]
 #[repr(C)]
 pub struct DetectTelemetry {
     pub header: Header,
@@ -815,12 +920,20 @@ pub struct DetectTelemetry {
     /// Rate and acceleration ellipsoid norms of the command (1.0 = surface).
     pub rate_ratio: f64,
     pub accel_ratio: f64,
+    /// While engaged: angle from CMT's command to its goal, rad; NaN passing ACM through (v2).
+    pub goal_err: f64,
+    /// While engaged: what is left of the route to the goal, rad; NaN without a route (v2).
+    pub route_left: f64,
+    /// While engaged: waypoints still ahead before the goal (0: heading for the goal); −1 without a
+    /// route (v2).
+    pub route_wp: i32,
+    pub _pad: u32,
 }
 
 /// Everything detection needs to resume after a restart, published every cycle (history 1) so a
 /// restarted detection process continues where the killed one stopped.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("cmt.DetectCheckpoint.v2")]
+#[type_name("cmt.DetectCheckpoint.v3")]
 #[repr(C)]
 pub struct DetectCheckpoint {
     /// Epoch of the last cycle stepped.
@@ -857,6 +970,8 @@ pub struct DetectCheckpoint {
     /// Detection's IVP track: each inertial vector dead-reckoned by its published rate, at the epoch of
     /// the last accepted set (v2; valid when `flags` bit 8 is set).
     pub ivp_track: VectorSet,
+    /// The route of the last avoidance result (v3).
+    pub route: Route,
 }
 
 /// A fault to inject (test equipment, not flight: see the `cmt` crate's `faults` module).

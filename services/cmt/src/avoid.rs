@@ -13,8 +13,9 @@
 //! always still possible when no candidate passes. Candidates are tried in the order Clear, Circulate (at
 //! decreasing speeds, then a pure brake), and Escape is the fallback.
 //!
-//! Avoidance keeps no state of its own: the orientation latches and the DROP/KEEP timer travel in the
-//! request and come back in the result, so a restarted avoidance process continues seamlessly.
+//! Avoidance keeps no state of its own: the orientation latches, the DROP/KEEP timer and the global route
+//! ([`follow`]) travel in the request and come back in the result, so a restarted avoidance process
+//! continues seamlessly, on the same route.
 
 use crate::geom::{exit_time, time_to_cover, Eval, Geo, DECEL_SAFETY};
 use cmt_math::{
@@ -22,9 +23,12 @@ use cmt_math::{
     Ellipsoid, Rot, Vec3,
 };
 use heapless::Vec as HVec;
+
+pub mod follow;
+
 use ipc_types::{
-    AvoidRequest, AvoidResult, CmtParams, ConstraintType, Header, Latch, Mode, AVOID_PERIOD_CYCLES,
-    AVOID_PERIOD_S, DETECT_PERIOD_S, MAX_CONSTRAINTS,
+    AvoidRequest, AvoidResult, CmtParams, ConstraintType, Header, Latch, Mode, Name, Text,
+    AVOID_PERIOD_CYCLES, AVOID_PERIOD_S, DETECT_PERIOD_S, MAX_CONSTRAINTS,
 };
 
 /// One AVOID constraint resolved for this computation.
@@ -819,6 +823,9 @@ pub struct Goal {
     pub w: Vec3,
     pub compliant: bool,
     pub iterations: usize,
+    /// Length of the route beyond this attitude when it is a waypoint, rad (0 for the goal itself):
+    /// the approach law brakes for the end of the route, not for each waypoint.
+    pub beyond: f64,
 }
 
 /// SPEC §5.2: start at ACM's attitude; while some considered constraint is violated, rotate the goal about
@@ -876,6 +883,7 @@ pub(crate) fn goal_iteration(
         },
         compliant,
         iterations,
+        beyond: 0.0,
     }
 }
 
@@ -895,11 +903,14 @@ pub fn accel_command(w_p: &Vec3, w: &Vec3, dt: f64, accel: &Ellipsoid) -> Vec3 {
 
 /// The approach law of SPEC §5.5 toward goal `g`: `ω_p = ω_g + K·vec(q_g ⊗ q*)` near the goal; far from
 /// it, the largest rate toward it that can still be braked to a stop at the goal. Limited to the rate
-/// ellipsoid. Returns ω_p and the goal angle.
+/// ellipsoid. With `approach_gain` G > 0 ([design], the final approach) the relative speed near the goal
+/// is at least `G·φ`: the paper's law alone leaves an exponential tail of time constant 2/K (40 s at
+/// K = 0.05 1/s) down to the merge's 0.2 mrad; G at its default damps the discrete loop critically
+/// ([`ipc_types::APPROACH_GAIN`]). Returns ω_p and the goal angle.
 pub fn approach_rate(
     r: &Rot,
     goal: &Goal,
-    k_gain: f64,
+    p: &CmtParams,
     rate: &Ellipsoid,
     accel: &Ellipsoid,
 ) -> (Vec3, f64) {
@@ -910,9 +921,11 @@ pub fn approach_rate(
     let n = e.norm();
     let rel = if n > 1e-15 {
         let d = e / n;
-        let speed = (k_gain * n)
+        let dist = phi + goal.beyond;
+        let speed = (p.k_gain * (n + 0.5 * goal.beyond))
+            .max(p.approach_gain * dist)
             .min(rate.max_along(&d))
-            .min((accel.max_along(&d) * phi).sqrt());
+            .min((accel.max_along(&d) * dist).sqrt());
         d * speed
     } else {
         Vec3::zeros()
@@ -959,6 +972,8 @@ pub struct Plan {
     /// Predicted CMT state at the apply time.
     pub start_r: Rot,
     pub start_w: Vec3,
+    /// The route followed and what the local laws headed for ([`follow`]).
+    pub follow: follow::Follow,
 }
 
 /// The avoidance computation (SPEC §5): request in, result out. Deterministic, no state, no I/O.
@@ -975,6 +990,8 @@ pub fn avoid(req: &AvoidRequest, seq: u64) -> AvoidResult {
         // fallback logic handles the rest); keep the timer
         out.mode = Mode::Circulate.code();
         out.away_s = req.away_s;
+        out.route = req.route;
+        out.route.event = ipc_types::RouteEvent::None.code();
         return out;
     };
     out.accel = arr(&plan.accel);
@@ -983,12 +1000,17 @@ pub fn avoid(req: &AvoidRequest, seq: u64) -> AvoidResult {
     out.goal_w = arr(&plan.goal.w);
     out.goal_compliant = plan.goal.compliant as u32;
     out.goal_error = plan.goal_error;
-    // DROP/KEEP timer (SPEC §5.9): time away from the goal
-    out.away_s = if plan.goal_error > req.params.goal_tolerance {
+    // DROP/KEEP timer (SPEC §5.9): time away from the goal, counted only while no route exists or
+    // none is known (SPEC §8.5); held while a route is followed
+    out.away_s = if plan.goal_error <= req.params.goal_tolerance {
+        0.0
+    } else if plan.follow.timer_runs() {
         req.away_s + AVOID_PERIOD_S
     } else {
-        0.0
+        req.away_s
     };
+    out.route = plan.follow.route;
+    out.note = Text::new(&plan.follow.note);
     out.demote = (out.away_s >= req.params.drop_timeout_s) as u32;
     // orientation latches: latched at a constraint's first imminence (ACM path, or CMT's own state near
     // the cone), kept until avoidance ends
@@ -997,14 +1019,29 @@ pub fn avoid(req: &AvoidRequest, seq: u64) -> AvoidResult {
     for (l, rt) in lat.iter_mut().zip(&req.runtime[..n]) {
         *l = rt.orientation.signum();
     }
-    // the constraints latching now, nearest first: a cone joined to one latched already (or earlier in
-    // this loop) takes its orientation ([`joined`]), the others the goal's
+    latch(&ctx, &start, &plan.goal.r, &mut lat);
+    for (i, o) in lat.iter().enumerate().take(n) {
+        out.latches[out.n_latches as usize] = Latch {
+            name: req.constraints[i].name,
+            orientation: *o,
+            _pad: 0,
+        };
+        out.n_latches += 1;
+    }
+    out
+}
+
+/// Latch the orientation of every constraint not latched in `lat` (by table slot) that latches now: ACM's
+/// path imminent for it, or CMT's state within its near distance. Nearest first: a cone joined to one
+/// latched already (or earlier in this loop) takes its orientation ([`joined`]), the others that of the
+/// way toward `goal`.
+fn latch(ctx: &Ctx, start: &PathState, goal: &Rot, lat: &mut [i32; MAX_CONSTRAINTS]) {
     let mut now: HVec<(f64, usize, Eval), MAX_CONSTRAINTS> = HVec::new();
     for (j, c) in ctx.active.iter().enumerate() {
         if lat[c.idx] == 0 {
             let e = c.geo.eval(&start.r, &start.w, start.tau);
             let d = e.theta - c.geo.half_angle;
-            if c.acm_imminent || d < near_distance(&ctx, &e, &start.w) {
+            if c.acm_imminent || d < near_distance(ctx, &e, &start.w) {
                 let _ = now.push((d, j, e));
             }
         }
@@ -1015,19 +1052,10 @@ pub fn avoid(req: &AvoidRequest, seq: u64) -> AvoidResult {
         let o = ctx
             .active
             .iter()
-            .find(|x| lat[x.idx] != 0 && joined(&ctx, c, e, x, &start))
+            .find(|x| lat[x.idx] != 0 && joined(ctx, c, e, x, start))
             .map(|x| lat[x.idx]);
-        lat[c.idx] = o.unwrap_or_else(|| orientation(&c.geo, e, &start.r, &plan.goal.r, start.tau));
+        lat[c.idx] = o.unwrap_or_else(|| orientation(&c.geo, e, &start.r, goal, start.tau));
     }
-    for (i, o) in lat.iter().enumerate().take(n) {
-        out.latches[out.n_latches as usize] = Latch {
-            name: req.constraints[i].name,
-            orientation: *o,
-            _pad: 0,
-        };
-        out.n_latches += 1;
-    }
-    out
 }
 
 /// How close to a cone edge a constraint starts to shape the path: the stopping distance at the current
@@ -1121,7 +1149,7 @@ impl Ctx {
 
 /// Plan one cycle; `None` if the request is unusable.
 pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
-    let ctx = Ctx::from_request(req)?;
+    let mut ctx = Ctx::from_request(req)?;
     // CMT state at the apply time, predicted with the acceleration in force (SPEC §5.1)
     let mut tacc = [0.0; MAX_CONSTRAINTS];
     for (i, t) in tacc.iter_mut().enumerate() {
@@ -1152,16 +1180,24 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
         .map(|c| (c.geo, !c.timed || c.acm_imminent))
         .collect();
     let goal = goal_iteration(&cons, &r_acm, &w_acm, start.tau, ctx.p.goal_margin);
-    let (w_p, phi) = approach_rate(&start.r, &goal, ctx.p.k_gain, &ctx.rate, &ctx.accel);
+    let fol = follow_route(&mut ctx, req, &start, &goal);
+    let target = fol.target;
+    let phi = attitude_angle(&start.r, &goal.r);
+    let (w_p, _) = approach_rate(&start.r, &target, &ctx.p, &ctx.rate, &ctx.accel);
     let dt = AVOID_PERIOD_S;
 
-    let mk = |mode, accel| Plan {
-        mode,
-        accel,
-        goal,
-        goal_error: phi,
-        start_r: start.r,
-        start_w: start.w,
+    let mk = |mode, accel| {
+        let mut follow = fol.clone();
+        follow::finish(&mut follow.route, mode);
+        Plan {
+            mode,
+            accel,
+            goal,
+            goal_error: phi,
+            start_r: start.r,
+            start_w: start.w,
+            follow,
+        }
     };
 
     let imminent = ctx.imminent(&start);
@@ -1169,7 +1205,7 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
         // Clear: the approach law, if the direct path to the goal is free of nearby cones and the cycle
         // checks out
         let a_clear = accel_command(&w_p, &start.w, dt, &ctx.accel);
-        if arc_free(&ctx, &start, &goal) && ctx.check(&start, &a_clear).is_ok() {
+        if arc_free(&ctx, &start, &target) && ctx.check(&start, &a_clear).is_ok() {
             return Some((mk(Mode::Clear, a_clear), ctx, start));
         }
         // Circulate: follow the flow field at decreasing speeds, then a pure brake
@@ -1178,7 +1214,7 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
         let mut tried: HVec<Vec3, 5> = HVec::new();
         let _ = tried.push(a_clear);
         for f in [1.0, 0.5, 0.25, 0.0] {
-            let w_c = flow_rate(&ctx, &start, &goal, speed * f, f > 0.0);
+            let w_c = flow_rate(&ctx, &start, &target, speed * f, f > 0.0);
             let a = accel_command(&w_c, &start.w, dt, &ctx.accel);
             match ctx.check(&start, &a) {
                 Ok(_) => return Some((mk(Mode::Circulate, a), ctx, start)),
@@ -1192,6 +1228,31 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
     }
     let a = ctx.escape_search(&start, &imminent, &[]);
     Some((mk(Mode::Escape, a), ctx, start))
+}
+
+/// The global route ([`follow`]): the local laws head for its next waypoint, round the cones the way
+/// the route goes (the flow field's orientations toward the waypoint, fresh each cycle, instead of the
+/// latches).
+fn follow_route(
+    ctx: &mut Ctx,
+    req: &AvoidRequest,
+    start: &PathState,
+    goal: &Goal,
+) -> follow::Follow {
+    let names: HVec<Name, MAX_CONSTRAINTS> = req.constraints
+        [..(req.n_constraints as usize).min(MAX_CONSTRAINTS)]
+        .iter()
+        .map(|e| e.name)
+        .collect();
+    let fol = follow::update(ctx, start, goal, &req.route, req.header.epoch, &names);
+    if fol.on_waypoint() {
+        let mut lat = [0i32; MAX_CONSTRAINTS];
+        latch(ctx, start, &fol.target.r, &mut lat);
+        for c in ctx.active.iter_mut() {
+            c.orientation = lat[c.idx];
+        }
+    }
+    fol
 }
 
 /// Is the eigen-axis arc from the state to the goal free of the cones near the state?
@@ -1264,7 +1325,7 @@ fn flow_rate(ctx: &Ctx, s: &PathState, goal: &Goal, speed: f64, tangential: bool
     }
     let Some((_, e, j)) = best else {
         // nothing nearby: head for the goal
-        let (w_p, _) = approach_rate(&s.r, goal, ctx.p.k_gain, &ctx.rate, &ctx.accel);
+        let (w_p, _) = approach_rate(&s.r, goal, &ctx.p, &ctx.rate, &ctx.accel);
         return if tangential { w_p } else { Vec3::zeros() };
     };
     let c = &ctx.active[j];

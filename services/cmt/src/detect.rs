@@ -23,8 +23,8 @@ use heapless::Vec as HVec;
 use ipc_types::{
     cmd_flags, AcmCommand, AttitudeState, AvoidRequest, AvoidResult, CmtCommand, CmtParams,
     ConstraintRuntime, ConstraintType, Controller, DetectTelemetry, DropKeep, Event, EventKind,
-    GroundCommand, GroundOp, GroundReply, Header, Limits, Mode, Name, ParamId, Severity, Text,
-    VectorSet, AVOID_PERIOD_CYCLES, DETECT_PERIOD_S, MAX_CONSTRAINTS,
+    GroundCommand, GroundOp, GroundReply, Header, Limits, Mode, Name, ParamId, Route, RouteEvent,
+    RouteStatus, Severity, Text, VectorSet, AVOID_PERIOD_CYCLES, DETECT_PERIOD_S, MAX_CONSTRAINTS,
 };
 
 /// Tolerance on ellipsoid norms of ACM's command (rounding only).
@@ -107,6 +107,9 @@ pub struct Detection {
     /// coast guard ([`Detection::coast_unsafe`]).
     coasting: bool,
     away_s: f64,
+    /// The route of the last avoidance result (sent back with every request; cleared when avoidance
+    /// ends).
+    route: Route,
     dyn_reported: bool,
     last_acm: Option<AcmCommand>,
     last_vectors: Option<VectorSet>,
@@ -152,6 +155,7 @@ impl Detection {
             fallback: false,
             coasting: false,
             away_s: 0.0,
+            route: Route::default(),
             dyn_reported: false,
             last_acm: None,
             last_vectors: None,
@@ -669,6 +673,7 @@ impl Detection {
             self.coasting = true;
             self.pending = None;
             self.away_s = 0.0;
+            self.route = Route::default();
             self.mode = if any_imminent {
                 Mode::Escape
             } else {
@@ -853,6 +858,9 @@ impl Detection {
         tel.dynamic_violation = dynamic as u32;
         tel.rate_ratio = rate_e.norm(&v3(&out.w));
         tel.accel_ratio = accel_e.norm(&v3(&out.a));
+        if self.engaged {
+            self.route_telemetry(&r_out, &mut tel);
+        }
         o.telemetry = tel;
         self.out = Some(out);
         self.last_epoch = Some(k);
@@ -867,6 +875,7 @@ impl Detection {
         self.coasting = false;
         self.a_cmd = Vec3::zeros();
         self.away_s = 0.0;
+        self.route = Route::default();
         for s in self.table.slots_mut() {
             s.rt.orientation = 0;
         }
@@ -891,6 +900,8 @@ impl Detection {
             }
         }
         self.away_s = r.away_s;
+        self.route = r.route;
+        self.route_event(r, k, o);
         if r.goal_compliant == 0 {
             o.event(Event::new(
                 k,
@@ -902,6 +913,18 @@ impl Detection {
         if r.demote != 0 {
             self.demote(k, o);
         }
+    }
+
+    /// The event of a result's route (planned, stall, no route, unknown), with avoidance's note.
+    fn route_event(&self, r: &AvoidResult, k: u64, o: &mut DetectOutput) {
+        let (sev, kind) = match RouteEvent::try_from(r.route.event) {
+            Ok(RouteEvent::Planned) => (Severity::ActivityHi, EventKind::RoutePlanned),
+            Ok(RouteEvent::Stall) => (Severity::WarningLo, EventKind::Stall),
+            Ok(RouteEvent::NoRoute) => (Severity::WarningHi, EventKind::NoRoute),
+            Ok(RouteEvent::Unknown) => (Severity::WarningLo, EventKind::NoRoute),
+            _ => return,
+        };
+        o.event(Event::new(k, sev, kind, r.note.as_str()));
     }
 
     /// SPEC §5.9: demote to DETECT every AVOID constraint whose celestial vector is not the Sun, and every
@@ -922,7 +945,13 @@ impl Detection {
                     k,
                     Severity::WarningHi,
                     EventKind::Demotion,
-                    "goal not reached within the DROP/KEEP timeout: constraints demoted to DETECT",
+                    if self.route.status == RouteStatus::NoRoute.code() {
+                        "goal not reached within the DROP/KEEP timeout and no route to it exists \
+                         with these constraints: demoted to DETECT"
+                    } else {
+                        "goal not reached within the DROP/KEEP timeout and no route to it is \
+                         known: constraints demoted to DETECT"
+                    },
                 )
                 .with_names(names.iter()),
             );
@@ -956,6 +985,7 @@ impl Detection {
             away_s: self.away_s,
             dynamic_violation: dynamic as u32,
             _pad2: 0,
+            route: self.route,
         };
         for (i, s) in self.table.slots().iter().enumerate() {
             req.constraints[i] = s.c.to_entry();
@@ -1031,6 +1061,24 @@ impl Detection {
 }
 
 impl Detection {
+    /// Goal error and route progress of CMT's command this cycle, from the route of the last result:
+    /// the angle to its goal, and the angle to the waypoint followed plus the route beyond it.
+    fn route_telemetry(&self, r: &Rot, tel: &mut DetectTelemetry) {
+        let rt = &self.route;
+        if rt.status == RouteStatus::None.code() {
+            return;
+        }
+        tel.goal_err = attitude_angle(r, &rot(&rt.goal_q));
+        if rt.status == RouteStatus::Planned.code() {
+            let target = match rt.waypoints.get(rt.next as usize) {
+                Some(w) if rt.next < rt.n_waypoints => rot(w),
+                _ => rot(&rt.goal_q),
+            };
+            tel.route_left = attitude_angle(r, &target) + rt.tail;
+            tel.route_wp = (rt.n_waypoints - rt.next) as i32;
+        }
+    }
+
     /// This cycle's hard AVOID constraints whose vectors IVP knows: (slot, geometry).
     fn hard_cones<'a>(&'a self, evals: &'a [ConsEval]) -> impl Iterator<Item = (usize, Geo)> + 'a {
         self.table
@@ -1243,6 +1291,10 @@ pub fn empty_telemetry() -> DetectTelemetry {
         dynamic_violation: 0,
         rate_ratio: 0.0,
         accel_ratio: 0.0,
+        goal_err: f64::NAN,
+        route_left: f64::NAN,
+        route_wp: -1,
+        _pad: 0,
     }
 }
 
@@ -1281,6 +1333,7 @@ impl Detection {
             _pad2: 0,
             ivp_anchor: self.ivp_anchor,
             ivp_track: self.ivp_track.unwrap_or_default(),
+            route: self.route,
         };
         for (i, s) in self.table.slots().iter().enumerate() {
             cp.constraints[i] = s.c.to_entry();
@@ -1387,6 +1440,10 @@ impl Detection {
             d.ivp_track = Some(*t);
         }
         d.ivp_anchor = cp.ivp_anchor;
+        cp.route
+            .validate()
+            .map_err(|e| format!("checkpoint route: {e}"))?;
+        d.route = cp.route;
         d.away_s = cp.away_s;
         d.seq = cp.seq;
         d.results_applied = cp.results_applied;

@@ -315,6 +315,19 @@ pub fn set_param(p: &mut CmtParams, id: ParamId, v: f64) -> Result<(), TableErro
             }
             q.radial_gain = v
         }
+        ParamId::ApproachGain => {
+            // the discrete loop near the goal is stable only for gain·Δ/2 < 1
+            if !(0.0..1.0).contains(&(v * ipc_types::AVOID_PERIOD_S / 2.0)) {
+                return bad("must satisfy 0 <= gain·2 s < 2 (0: the paper's law alone)");
+            }
+            q.approach_gain = v
+        }
+        ParamId::RoutePlanner => {
+            if v != 0.0 && v != 1.0 {
+                return bad("must be 1 (the route planner steers) or 0 (the local laws alone)");
+            }
+            q.route_planner = v
+        }
     }
     if q.follow_margin <= q.keep_margin {
         return bad("follow margin must exceed keep margin");

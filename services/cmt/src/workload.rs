@@ -530,6 +530,7 @@ pub fn all_candidates_request(n: usize) -> AvoidRequest {
         away_s: 10.0,
         dynamic_violation: 0,
         _pad2: 0,
+        route: Default::default(),
     };
     for (i, e) in entries.iter().enumerate() {
         req.constraints[i] = *e;

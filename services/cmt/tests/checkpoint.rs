@@ -48,9 +48,20 @@ fn drive(
     ks: impl Iterator<Item = u64>,
     pending: &mut Option<AvoidResult>,
 ) -> Vec<CmtCommand> {
+    drive_by(det, world, &|k| acm.at(k), ks, pending)
+}
+
+/// [`drive`] with ACM's command a function of the epoch.
+fn drive_by(
+    det: &mut Detection,
+    world: &World,
+    acm: &dyn Fn(u64) -> AcmCommand,
+    ks: impl Iterator<Item = u64>,
+    pending: &mut Option<AvoidResult>,
+) -> Vec<CmtCommand> {
     let mut out = Vec::new();
     for k in ks {
-        let a = acm.at(k);
+        let a = acm(k);
         let v = world.vectors(k);
         let due = pending.filter(|r| r.apply_epoch == k);
         let o = det.step(&DetectInput {
@@ -115,4 +126,90 @@ fn corrupt_checkpoint_is_refused() {
     let mut cp = a.checkpoint();
     cp.out.q = [f64::NAN; 4];
     assert!(Detection::restore(&cp, acm.at(0).state).is_err());
+}
+
+/// Two overlapping hard cones on one body vector across ACM's slew (138° about z at 0.5°/s, then a
+/// hold): the goal lies beyond the union, and CMT follows a waypoint of its route round it. Detection
+/// checkpointed there and restored continues with the same route and the same commands; avoidance itself
+/// keeps nothing (each result is computed from its request alone).
+#[test]
+fn restored_detection_continues_on_the_same_route() {
+    let d = std::f64::consts::PI / 180.0;
+    let azel = |az: f64, el: f64| {
+        Vec3::new(
+            (el * d).cos() * (az * d).cos(),
+            (el * d).cos() * (az * d).sin(),
+            (el * d).sin(),
+        )
+    };
+    let world = World {
+        inertial: vec![
+            ("C1".into(), azel(62.7, -8.3), Vec3::zeros()),
+            ("C2".into(), azel(33.7, -23.3), Vec3::zeros()),
+        ],
+        body: vec![("X".into(), Vec3::x())],
+    };
+    let (i, b) = world.names();
+    let names = NameLists {
+        inertial: &i,
+        body: &b,
+    };
+    let mut table = Table::new();
+    for e in [
+        entry("K1", "C1", "X", 24.7, 0.0, 0.0),
+        entry("K2", "C2", "X", 19.8, 0.0, 0.0),
+    ] {
+        table.add(&e, &names).unwrap();
+    }
+    let (rate, stop) = (0.5 * d, 138.0 * d);
+    let acm = move |k: u64| {
+        let t = k as f64 * DETECT_PERIOD_S;
+        let moving = t * rate < stop;
+        AcmCommand {
+            header: Header::new(k, k),
+            state: AttitudeState {
+                q: cmt_math::quat(&exp_rot(&(Vec3::z() * (t * rate).min(stop)))),
+                w: if moving { [0.0, 0.0, rate] } else { [0.0; 3] },
+                a: [0.0; 3],
+            },
+            segment: 0,
+            _pad: 0,
+        }
+    };
+    let mut a = Detection::new(
+        DetectConfig {
+            table,
+            limits: limits_rcs(),
+            params: CmtParams::default(),
+        },
+        acm(0).state,
+    )
+    .unwrap();
+    let mut pa = None;
+    // run until CMT follows a waypoint (not the goal itself), then a little further into the cycle
+    let mut k = 0;
+    while k < 8 * 400 {
+        drive_by(&mut a, &world, &acm, k..k + 16, &mut pa);
+        k += 16;
+        let r = a.checkpoint().route;
+        if r.status == RouteStatus::Planned.code() && r.next < r.n_waypoints {
+            break;
+        }
+    }
+    let cp = a.checkpoint();
+    assert!(
+        a.engaged() && cp.route.next < cp.route.n_waypoints,
+        "no waypoint followed by {k}: {:?}",
+        cp.route
+    );
+    drive_by(&mut a, &world, &acm, k..k + 5, &mut pa);
+    let cp = a.checkpoint();
+    let mut b = Detection::restore(&cp, acm(0).state).unwrap();
+    assert_eq!(b.checkpoint().route, cp.route);
+    let mut pb = pa;
+    let xa = drive_by(&mut a, &world, &acm, k + 5..8 * 500, &mut pa);
+    let xb = drive_by(&mut b, &world, &acm, k + 5..8 * 500, &mut pb);
+    assert_eq!(xa, xb);
+    // and the route was followed to a rejoin
+    assert!(!a.engaged(), "not rejoined by 500 s");
 }

@@ -168,12 +168,19 @@ fn huge_limits() -> Limits {
 /// at `k` and the acceleration in force until `k + 16`; detection propagates 16 steps of 125 ms with that
 /// acceleration ([`step_limited`]), then switches to the result. Returns the goal error after every cycle.
 fn approach_loop(k_gain: f64, phi0: f64, cycles: usize) -> Vec<f64> {
+    // the paper's law alone
+    approach_loop_with(k_gain, 0.0, phi0, cycles)
+}
+
+/// [`approach_loop`] with the final-approach gain `approach_gain` on top of the paper's law.
+fn approach_loop_with(k_gain: f64, approach_gain: f64, phi0: f64, cycles: usize) -> Vec<f64> {
     let limits = huge_limits();
     let rate = Ellipsoid::new(limits.rcs.rate);
     let accel = Ellipsoid::new(limits.rcs.accel);
     // CmtParams built directly: table::set_param refuses K with KΔ ≥ 4
     let params = CmtParams {
         k_gain,
+        approach_gain,
         ..CmtParams::default()
     };
     let goal = exp_rot(&Vec3::new(0.4, -1.1, 0.3));
@@ -207,6 +214,7 @@ fn approach_loop(k_gain: f64, phi0: f64, cycles: usize) -> Vec<f64> {
             away_s: 0.0,
             dynamic_violation: 0,
             _pad2: 0,
+            route: Default::default(),
         };
         let res = avoid(&req, n as u64 + 1);
         assert_eq!(res.mode, Mode::Clear.code(), "cycle {n}: not Clear");
@@ -274,6 +282,52 @@ fn approach_law_cassini_gain_converges() {
     // monotone after the first cycle (real, positive dominant pole)
     for w in errs[1..].windows(2) {
         assert!(w[1] <= w[0] + 1e-15, "{w:?}");
+    }
+}
+
+/// The final approach ([design]): with the speed `G·φ` near the goal the loop is
+/// x' = (1 − g) x − (Δ/2) ω, ω' = G x with g = GΔ/2, poles z² − (1 − g) z + g = 0. At the default
+/// G = 3 − 2√2 1/s the two poles meet at z = (1 − g)/2 ≈ 0.414: the error falls monotonically by about
+/// that per cycle (times the (1 + n) of a double pole), ten times faster than the paper's law alone
+/// (KΔ = 0.1).
+#[test]
+fn final_approach_is_critically_damped_at_its_default_gain() {
+    let g = ipc_types::APPROACH_GAIN * AVOID_PERIOD_S / 2.0;
+    let z = (1.0 - g) / 2.0;
+    assert!(
+        ((1.0 - g).powi(2) - 4.0 * g).abs() < 1e-12,
+        "not a double pole"
+    );
+    let errs = approach_loop_with(0.05, ipc_types::APPROACH_GAIN, 1e-2, 30);
+    for w in errs[1..].windows(2) {
+        assert!(w[1] <= w[0], "overshoot: {w:?}");
+    }
+    // (n + 1) z^n: the ratio over cycles 10 -> 20 is 21/11 z^10
+    let measured = errs[20] / errs[10];
+    let analytic = 21.0 / 11.0 * z.powi(10);
+    assert!(
+        (measured / analytic - 1.0).abs() < 0.1,
+        "ratio {measured:e} vs {analytic:e}"
+    );
+    // 10 mrad down to the merge's 0.2 mrad: 7 cycles, against 75 for the paper's law alone
+    let paper = approach_loop(0.05, 1e-2, 300);
+    let cycles_to = |e: &[f64]| e.iter().position(|x| *x < 2e-4).unwrap();
+    assert!(cycles_to(&errs) <= 8, "{}", cycles_to(&errs));
+    assert!(cycles_to(&paper) > 70, "{}", cycles_to(&paper));
+}
+
+/// Both sides of the final approach's stability boundary g = GΔ/2 = 1 (complex poles of modulus √g).
+#[test]
+fn final_approach_stable_below_g_1_unstable_above() {
+    for (g, phi0) in [(0.95, 1e-2), (1.05, 1e-6)] {
+        let gain = 2.0 * g / AVOID_PERIOD_S;
+        let errs = approach_loop_with(0.05, gain, phi0, 400);
+        let e1 = envelope(&errs, 390);
+        if g < 1.0 {
+            assert!(e1 < 1e-4 * phi0, "g = {g}: envelope {e1:e}");
+        } else {
+            assert!(e1 > 1e3 * phi0, "g = {g}: envelope {e1:e}");
+        }
     }
 }
 
@@ -920,6 +974,7 @@ fn two_cone_request(c_a: Vec3, c_b: Vec3, o_a: i32, goal: Rot) -> AvoidRequest {
         away_s: 0.0,
         dynamic_violation: 0,
         _pad2: 0,
+        route: Default::default(),
     };
     req.constraints[0] = entry("A", "CA", "X", 30.0, 0.0, 0.0);
     req.constraints[1] = entry("B", "CB", "X", 45.0, 0.0, 0.0);
