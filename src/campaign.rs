@@ -36,6 +36,7 @@
 //! base; 3 a case could not be generated or simulated, or a re-simulation differed.
 
 pub mod gen;
+pub mod oracle;
 pub mod report;
 
 use std::fs;
@@ -171,6 +172,18 @@ pub struct SimResult {
     pub passthrough_mismatches: u64,
     pub rejoin_overdue: bool,
     pub constraints: Vec<ConsRecord>,
+    /// The route events of the run (summary.json `route`).
+    #[serde(default)]
+    pub route: RouteEvents,
+}
+
+/// How often the route planner planned, saw a stall, proved that no route exists, or knew none.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct RouteEvents {
+    pub planned: u32,
+    pub stalls: u32,
+    pub no_route: u32,
+    pub unknown: u32,
 }
 
 /// One line of `cases.jsonl`.
@@ -193,6 +206,10 @@ pub struct CaseRecord {
     pub duration_s: f64,
     pub acm_slew_end_s: f64,
     pub attempts: u32,
+    /// The route oracle's verdict when a rejoin is expected (`exists`, `none`, `undecided`), and the
+    /// length of the route it found, rad.
+    pub route_oracle: Option<String>,
+    pub route_length_rad: Option<f64>,
     /// Generation or simulation failure (the case counts as an error, not as a property violation).
     pub error: Option<String>,
     pub result: Option<SimResult>,
@@ -219,6 +236,11 @@ impl CaseRecord {
             duration_s: f.duration_s,
             acm_slew_end_s: f.acm_slew_end_s,
             attempts: f.attempts,
+            route_oracle: f.route.map(|v| v.as_str().to_string()),
+            route_length_rad: match f.route {
+                Some(oracle::Verdict::Exists { length }) => Some(length),
+                _ => None,
+            },
             error: None,
             result: None,
             rejoin_delay_s: None,
@@ -242,6 +264,8 @@ impl CaseRecord {
             duration_s: 0.0,
             acm_slew_end_s: 0.0,
             attempts: 0,
+            route_oracle: None,
+            route_length_rad: None,
             error: Some(format!("generation: {why}")),
             result: None,
             rejoin_delay_s: None,
@@ -327,6 +351,12 @@ pub fn read_summary(dir: &Path, sc: &Scenario) -> Result<SimResult, String> {
         passthrough_mismatches: pm,
         rejoin_overdue: overdue,
         constraints: cons,
+        route: RouteEvents {
+            planned: s["route"]["planned"].as_u64().unwrap_or(0) as u32,
+            stalls: s["route"]["stalls"].as_u64().unwrap_or(0) as u32,
+            no_route: s["route"]["no_route"].as_u64().unwrap_or(0) as u32,
+            unknown: s["route"]["unknown"].as_u64().unwrap_or(0) as u32,
+        },
     })
 }
 
@@ -364,6 +394,10 @@ pub struct Digest {
     pub max_rate_ratio: f64,
     pub max_accel_ratio: f64,
     pub avoidance_s: f64,
+    /// The route oracle's verdict: `Some(true)` a route exists, `Some(false)` none, `None` undecided
+    /// or not asked (no rejoin expected).
+    pub route_exists: Option<bool>,
+    pub route: RouteEvents,
 }
 
 impl Digest {
@@ -394,8 +428,15 @@ impl Digest {
             max_rate_ratio: 0.0,
             max_accel_ratio: 0.0,
             avoidance_s: 0.0,
+            route_exists: match r.route_oracle.as_deref() {
+                Some("exists") => Some(true),
+                Some("none") => Some(false),
+                _ => None,
+            },
+            route: RouteEvents::default(),
         };
         let Some(s) = &r.result else { return d };
+        d.route = s.route;
         d.ok = s.properties_ok;
         for (i, k) in VIOLATION_KINDS.iter().enumerate() {
             if s.violations.iter().any(|v| v == k) {
@@ -468,6 +509,7 @@ pub fn distribution(mut xs: Vec<f64>, edges: &[f64], unit: &str) -> Value {
         "p25": pct(25.0),
         "p50": pct(50.0),
         "p75": pct(75.0),
+        "p90": pct(90.0),
         "p95": pct(95.0),
         "p99": pct(99.0),
         "max": if n > 0 { json!(xs[n - 1]) } else { Value::Null },
@@ -557,6 +599,8 @@ struct Selection {
     worst_rejoin: Vec<(u64, Option<f64>)>,
     failing: Vec<u64>,
     errors: Vec<u64>,
+    /// A route exists (the oracle) but CMT did not rejoin.
+    stranded: Vec<u64>,
 }
 
 impl Selection {
@@ -591,6 +635,7 @@ impl Selection {
                 .map(|d| d.index)
                 .collect(),
             errors: ds.iter().filter(|d| d.error).map(|d| d.index).collect(),
+            stranded: ds.iter().filter(|d| stranded(d)).map(|d| d.index).collect(),
         }
     }
 
@@ -603,11 +648,52 @@ impl Selection {
             .chain(self.worst_spare.iter().map(|x| x.0))
             .chain(self.worst_rejoin.iter().map(|x| x.0))
             .chain(self.failing.iter().take(MAX_FAILING_KEPT).copied())
+            .chain(self.stranded.iter().take(MAX_FAILING_KEPT).copied())
             .collect();
         k.sort_unstable();
         k.dedup();
         k
     }
+}
+
+/// A case where a route exists (the oracle says so) but CMT, engaged, did not rejoin.
+fn stranded(d: &Digest) -> bool {
+    !d.error && d.engaged && d.route_exists == Some(true) && !d.rejoined
+}
+
+/// The route section of campaign.json: the oracle's verdicts over the cases that expect a rejoin,
+/// what became of the engaged ones, and how often the planner knew no route.
+fn route_summary(ds: &[Digest], sel: &Selection, kept: &[u64]) -> Value {
+    let count = |p: &dyn Fn(&Digest) -> bool| ds.iter().filter(|d| !d.error && p(d)).count() as u64;
+    let engaged = |d: &Digest| d.engaged && d.expect_rejoin;
+    let verdict = |v: Option<bool>| {
+        json!({
+            "engaged": count(&|d| engaged(d) && d.route_exists == v),
+            "rejoined": count(&|d| engaged(d) && d.route_exists == v && d.rejoined),
+            "demoted": count(&|d| engaged(d) && d.route_exists == v && d.demoted > 0),
+        })
+    };
+    json!({
+        "oracle": {
+            "exists": count(&|d| d.expect_rejoin && d.route_exists == Some(true)),
+            "none": count(&|d| d.expect_rejoin && d.route_exists == Some(false)),
+            "undecided": count(&|d| d.expect_rejoin && d.route_exists.is_none()),
+            "clearance_rad": oracle::ORACLE_CLEARANCE,
+        },
+        "exists": verdict(Some(true)),
+        "none": verdict(Some(false)),
+        "undecided": verdict(None),
+        "not_rejoined_with_route": sel.stranded.len(),
+        "not_rejoined_with_route_cases": sel.stranded.iter().map(|i| entry(*i, Value::Null, kept)).collect::<Vec<_>>(),
+        "planner": {
+            "cases_planned": count(&|d| d.route.planned > 0),
+            "cases_with_stall": count(&|d| d.route.stalls > 0),
+            "cases_with_no_route": count(&|d| d.route.no_route > 0),
+            "cases_with_unknown": count(&|d| d.route.unknown > 0),
+            "plans": ds.iter().map(|d| d.route.planned as u64).sum::<u64>(),
+            "unknown_events": ds.iter().map(|d| d.route.unknown as u64).sum::<u64>(),
+        },
+    })
 }
 
 fn entry(i: u64, value: Value, kept: &[u64]) -> Value {
@@ -750,6 +836,7 @@ fn summarize(
                 count(&|d: &Digest| !d.error && d.engaged && !d.expect_rejoin && d.rejoined),
         }),
     );
+    o.insert("route".into(), route_summary(ds, &sel, &kept));
     o.insert(
         "distributions".into(),
         json!({

@@ -182,6 +182,8 @@ pub struct Recorder {
     events: u64,
     events_dropped: u64,
     deadline_misses: [u64; 2],
+    /// Route events: route_planned, stall, no_route, route_unknown.
+    route_events: [u64; 4],
     line: String,
     extra: Map<String, Value>,
     last_tel: Option<DetectTelemetry>,
@@ -193,6 +195,9 @@ pub struct Recorder {
 
 /// Keep sub-sampling between rows for hard cones closer than this to their edge, rad.
 const SUBSAMPLE_BAND: f64 = 0.02;
+
+/// The route events counted in summary.json's `route`.
+const ROUTE_EVENTS: [&str; 4] = ["route_planned", "stall", "no_route", "route_unknown"];
 const SUBSAMPLES: usize = 10;
 
 impl Recorder {
@@ -252,6 +257,7 @@ impl Recorder {
             events: 0,
             events_dropped: 0,
             deadline_misses: [0, 0],
+            route_events: [0; 4],
             line: String::with_capacity(1024),
             extra: Map::new(),
             last_tel: None,
@@ -417,6 +423,9 @@ impl Recorder {
         }
         if kind == "deadline_miss" {
             self.deadline_misses[message.starts_with("avoidance") as usize] += 1;
+        }
+        if let Some(i) = ROUTE_EVENTS.iter().position(|k| *k == kind) {
+            self.route_events[i] += 1;
         }
     }
 
@@ -741,6 +750,11 @@ impl Recorder {
             json!(self.passthrough_mismatch),
         );
         m.insert("rejoin_overdue".into(), json!(self.rejoin_overdue));
+        let [planned, stalls, no_route, unknown] = self.route_events;
+        m.insert(
+            "route".into(),
+            json!({"planned": planned, "stalls": stalls, "no_route": no_route, "unknown": unknown}),
+        );
         m.insert(
             "events".into(),
             json!({"written": self.events, "dropped": self.events_dropped}),

@@ -245,7 +245,8 @@ code_enum!(
         Engaged = 8 => "avoidance_engaged", Rejoined = 9 => "rejoined", MessageRejected = 10 => "message_rejected",
         ControllerSwitch = 11 => "controller_switch", GoalNotCompliant = 12 => "goal_not_compliant",
         TimedEntry = 13 => "timed_entry", TimedExit = 14 => "timed_exit", Info = 15 => "info",
-        RoutePlanned = 16 => "route_planned", Stall = 17 => "stall", NoRoute = 18 => "no_route"
+        RoutePlanned = 16 => "route_planned", Stall = 17 => "stall", NoRoute = 18 => "no_route",
+        RouteUnknown = 19 => "route_unknown"
     }
 );
 code_enum!(

@@ -50,23 +50,26 @@ use crate::scenario::Scenario;
 
 /// Name and version of the dispersion; recorded in campaign.json and in every case file. Change it
 /// whenever the generated cases change.
-pub const DISPERSION: &str = "paper-like/1";
+pub const DISPERSION: &str = "paper-like/2";
 /// Every AVOID cone is at least this far outside its edge at the start, deg.
 pub const START_MARGIN_DEG: f64 = 3.0;
 /// Time after ACM's script (or CMT's own slower slew) for avoidance to finish and rejoin, s.
 pub const SETTLE_S: f64 = 600.0;
 /// Draws per case before giving up (the `base` family falls back to `random` after half of them).
 pub const MAX_ATTEMPTS: u32 = 200;
+/// Times a case's duration is lengthened for the oracle's route before the case is given up.
+pub const MAX_EXTENSIONS: usize = 4;
 /// ACM's goal counts as legal (a rejoin is expected) when every AVOID cone stays this far outside, deg.
 pub const GOAL_MARGIN_DEG: f64 = 0.5;
 
 /// Case families and their weights (‰ of the cases).
-pub const FAMILY_WEIGHTS: [(Family, u64); 5] = [
-    (Family::Base, 150),
-    (Family::Single, 200),
-    (Family::Overlap, 200),
-    (Family::Shared, 150),
-    (Family::Random, 300),
+pub const FAMILY_WEIGHTS: [(Family, u64); 6] = [
+    (Family::Base, 120),
+    (Family::Single, 160),
+    (Family::Overlap, 160),
+    (Family::Shared, 120),
+    (Family::Random, 240),
+    (Family::Stall, 200),
 ];
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -76,15 +79,17 @@ pub enum Family {
     Overlap,
     Shared,
     Random,
+    Stall,
 }
 
 impl Family {
-    pub const ALL: [Family; 5] = [
+    pub const ALL: [Family; 6] = [
         Family::Base,
         Family::Single,
         Family::Overlap,
         Family::Shared,
         Family::Random,
+        Family::Stall,
     ];
     pub fn as_str(self) -> &'static str {
         match self {
@@ -93,6 +98,7 @@ impl Family {
             Family::Overlap => "overlap",
             Family::Shared => "shared",
             Family::Random => "random",
+            Family::Stall => "stall",
         }
     }
     pub fn parse(s: &str) -> Option<Family> {
@@ -730,6 +736,9 @@ pub struct CaseFacts {
     pub acm_slew_end_s: f64,
     pub duration_s: f64,
     pub attempts: u32,
+    /// The route oracle's verdict ([`super::oracle`]) when a rejoin is expected: from the start
+    /// attitude to ACM's final one, every AVOID cone kept out.
+    pub route: Option<super::oracle::Verdict>,
 }
 
 /// End of the last moving segment of ACM's script, s.
@@ -852,6 +861,11 @@ fn check(sc: &Scenario) -> Result<CaseFacts, String> {
         acm_slew_end_s: t_end,
         duration_s: sc.duration_s,
         attempts: 0,
+        route: if expect_rejoin {
+            Some(super::oracle::verdict(sc, &rg)?)
+        } else {
+            None
+        },
     })
 }
 
@@ -1257,6 +1271,149 @@ fn gen_random(rng: &mut CaseRng, cx: &Ctx) -> Draft {
     d
 }
 
+/// The geometries a local law can stall in (issue: always find the way back), each across the first
+/// of one or two slews of body vector B1: two or three overlapping hard cones (0); a hard cone, the
+/// Sun's in 60 %, overlapping a timed one (1); a ring of four to six small cones round a point of the
+/// path, closed or with one gap, or (a quarter of the rings) round ACM's goal (2); two cones with a
+/// 1–6° corridor between them (3). Then cones up to three to five in all, on B1 or a second body
+/// vector, near the path.
+fn gen_stall(rng: &mut CaseRng, cx: &Ctx) -> Draft {
+    let ctrl = cx.controller(rng);
+    let r0 = rng.rotation();
+    let max = cx.max_slew(ctrl);
+    let mut slews = vec![random_slew(rng, r0, max, 50.0)];
+    if rng.chance(0.4) {
+        let from = slews[0].to();
+        slews.push(random_slew(rng, from, max, 20.0));
+    }
+    let b1 = if rng.chance(0.3) {
+        Vec3::x()
+    } else {
+        rng.unit()
+    };
+    let mid = slews[0].point(&b1, rng.range(0.35, 0.65));
+    let mut d = new_draft(Family::Stall, ctrl, r0);
+    d.body.push(("B1".into(), b1));
+    let add = |d: &mut Draft, cel: &str, dir: Vec3, c: ConsDraft| {
+        if !d.inertial.iter().any(|v| v.name == cel) {
+            d.inertial.push(fixed(cel, dir));
+        }
+        let mut c = c;
+        c.name = format!("K{}", d.cons.len() + 1);
+        c.celestial = cel.into();
+        d.cons.push(c);
+    };
+    let name = |d: &Draft| format!("C{}", d.inertial.len() + 1);
+    match rng.int(0, 3) {
+        0 => {
+            let n = rng.int(2, 3);
+            let a0 = rng.deg(0.0, 8.0);
+            let mut c = rng.offset(&mid, a0);
+            let mut th = rng.deg(15.0, 35.0);
+            for _ in 0..n {
+                let cel = name(&d);
+                add(&mut d, &cel, c, ConsDraft::hard("", "", "B1", th));
+                let th2 = rng.deg(12.0, 35.0);
+                let gamma = rng.range(0.5, 0.9) * (th + th2);
+                c = rng.offset(&c, gamma);
+                th = th2;
+            }
+        }
+        1 => {
+            let th_h = rng.deg(15.0, 35.0);
+            let th_t = rng.deg(12.0, 30.0);
+            let a0 = rng.deg(0.0, 8.0);
+            let c_h = rng.offset(&mid, a0);
+            let gamma = rng.range(0.4, 0.9) * (th_h + th_t);
+            let c_t = rng.offset(&c_h, gamma);
+            let cel = if rng.chance(0.6) {
+                "SUN".to_string()
+            } else {
+                name(&d)
+            };
+            add(&mut d, &cel, c_h, ConsDraft::hard("", "", "B1", th_h));
+            let t = rng.range(40.0, 150.0).round();
+            let r = (rng.range(0.2, 2.0) * 100.0).round() / 100.0;
+            let cel = name(&d);
+            add(
+                &mut d,
+                &cel,
+                c_t,
+                ConsDraft::hard("", "", "B1", th_t).timed(t, r),
+            );
+        }
+        2 => {
+            let k = rng.int(4, 6) as usize;
+            let th = rng.deg(6.0, 12.0);
+            // cone centres 2ρ·sin(π/k) apart on a circle of radius ρ: overlapping below 2Θ
+            let spacing = 2.0 * th * rng.range(0.75, 0.95);
+            let rho = (spacing / (2.0 * (std::f64::consts::PI / k as f64).sin())).min(1.2);
+            let centre = if rng.chance(0.25) {
+                slews[slews.len() - 1].point(&b1, 1.0)
+            } else {
+                mid
+            };
+            let gap = rng.chance(0.5).then(|| rng.int(0, k as u64 - 1) as usize);
+            let p = rng.perp(&centre);
+            for j in (0..k).filter(|j| Some(*j) != gap) {
+                let turn = exp_rot(&(centre * (2.0 * std::f64::consts::PI * j as f64 / k as f64)));
+                let c = turn * (exp_rot(&(p * rho)) * centre);
+                let cel = name(&d);
+                add(&mut d, &cel, c, ConsDraft::hard("", "", "B1", th));
+            }
+        }
+        _ => {
+            let (tha, thb) = (rng.deg(12.0, 35.0), rng.deg(12.0, 35.0));
+            let gap = rng.deg(1.0, 6.0);
+            let ax = rng.perp(&mid);
+            let a = exp_rot(&(ax * (tha + 0.5 * gap + rng.deg(-3.0, 3.0)))) * mid;
+            let b = exp_rot(&(ax * -(thb + 0.5 * gap))) * mid;
+            for (c, th) in [(a, tha), (b, thb)] {
+                let cel = name(&d);
+                add(&mut d, &cel, c, ConsDraft::hard("", "", "B1", th));
+            }
+        }
+    }
+    // more cones, up to three to five in all, near the path: on B1, or on a second body vector
+    let total = rng.int(3, 5) as usize;
+    let b2 = rng.unit();
+    while d.cons.len() < total {
+        let (bn, b) = if rng.chance(0.4) {
+            ("B2", b2)
+        } else {
+            ("B1", b1)
+        };
+        let c = cone(rng, "", "", bn, (10.0, 30.0), (8.0, 25.0), 0.3);
+        let s = *rng.pick(&slews);
+        let (f, a) = (rng.range(0.1, 0.9), rng.range(0.0, 1.3));
+        let dir = rng.offset(&s.point(&b, f), a * c.half_angle_deg.to_radians());
+        let cel = name(&d);
+        add(&mut d, &cel, dir, c);
+        if bn == "B2" && !d.body.iter().any(|(n, _)| n == "B2") {
+            d.body.push(("B2".into(), b2));
+        }
+    }
+    for c in d.cons.iter_mut() {
+        if rng.chance(0.3) {
+            c.drop_keep = "DROP".into();
+        }
+    }
+    let mut beyond = false;
+    for (i, s) in slews.iter().enumerate() {
+        if i > 0 {
+            d.segments.push(hold(rng.range(30.0, 120.0).round()));
+        }
+        let (seg, b) = cx.slew_segment(rng, ctrl, s);
+        beyond |= b;
+        d.segments.push(seg);
+    }
+    d.segments.push(hold(100.0));
+    d.acm_beyond_limits = beyond;
+    maybe_move(rng, &mut d, 0.15);
+    d.drop_timeout_s = cx.drop_timeout(rng);
+    d
+}
+
 /// The base scenario perturbed (see the module docs); `None` if the base's file cannot be read back.
 fn gen_base(rng: &mut CaseRng, cx: &Ctx) -> Option<Draft> {
     let raw = &cx.base.raw;
@@ -1437,6 +1594,7 @@ pub fn generate(base: &Base, seed: u64, index: u64, path: &str) -> Result<Case, 
             Family::Overlap => gen_overlap(&mut rng, &cx),
             Family::Shared => gen_shared(&mut rng, &cx),
             Family::Random => gen_random(&mut rng, &cx),
+            Family::Stall => gen_stall(&mut rng, &cx),
         };
         if !draft.cons.iter().any(|c| c.ctype == "AVOID") {
             last_reason = "no AVOID constraint".into();
@@ -1452,8 +1610,30 @@ pub fn generate(base: &Base, seed: u64, index: u64, path: &str) -> Result<Case, 
         let text = write_case(&draft, base, &name, dur, &header);
         let sc = Scenario::from_str(&text, path)
             .map_err(|e| format!("internal: a generated scenario does not load: {e}\n{text}"))?;
-        match check(&sc) {
-            Ok(mut facts) => {
+        let checked = check(&sc).and_then(|mut facts| {
+            // time for CMT to fly the oracle's route at the slowest rate after ACM's slew, and to
+            // settle (a longer run sweeps moving cones further: the route is found again)
+            let (mut text, mut sc) = (text, sc);
+            for _ in 0..MAX_EXTENSIONS {
+                let Some(super::oracle::Verdict::Exists { length }) = facts.route else {
+                    return Ok((facts, text, sc));
+                };
+                let w_min = Ellipsoid::new(sc.limits.active_set().rate).min_axis();
+                let need =
+                    ((facts.acm_slew_end_s + length / w_min + SETTLE_S) / 10.0).ceil() * 10.0;
+                if need <= sc.duration_s {
+                    return Ok((facts, text, sc));
+                }
+                text = write_case(&draft, base, &name, need, &header);
+                sc = Scenario::from_str(&text, path).map_err(|e| {
+                    format!("internal: a generated scenario does not load: {e}\n{text}")
+                })?;
+                facts = check(&sc)?;
+            }
+            Err("the oracle's route does not fit the run".to_string())
+        });
+        match checked {
+            Ok((mut facts, text, sc)) => {
                 facts.family = family;
                 facts.acm_beyond_limits = draft.acm_beyond_limits;
                 facts.attempts = attempt;
@@ -1514,6 +1694,7 @@ mod tests {
         let (mut rwa, mut rcs, mut beyond, mut moving, mut timed, mut park, mut sun) =
             (0, 0, 0, 0, 0, 0, 0);
         let mut cones = [0u32; 11];
+        let mut verdicts = std::collections::BTreeMap::new();
         for i in 0..600 {
             let c = generate(&base, 11, i, "case.toml").expect("a legal case");
             // the text is the case: it reads back to the scenario that is simulated
@@ -1539,7 +1720,13 @@ mod tests {
                     );
                 }
             }
-            if f.family != Family::Base {
+            if f.family == Family::Stall {
+                assert!(
+                    (3..=6).contains(&f.n_avoid) && c.scenario.constraints.len() <= 6,
+                    "case {i}: {} AVOID cones",
+                    f.n_avoid
+                );
+            } else if f.family != Family::Base {
                 assert!(
                     (1..=4).contains(&f.n_avoid),
                     "case {i}: {} AVOID cones",
@@ -1547,6 +1734,13 @@ mod tests {
                 );
                 assert!(c.scenario.constraints.len() <= 4);
             }
+            // the oracle is asked exactly when a rejoin is expected; a route it finds fits the run
+            assert_eq!(f.route.is_some(), f.expect_rejoin, "case {i}");
+            if let Some(super::super::oracle::Verdict::Exists { length }) = f.route {
+                let w_min = Ellipsoid::new(c.scenario.limits.active_set().rate).min_axis();
+                assert!(c.scenario.duration_s >= f.acm_slew_end_s + length / w_min + SETTLE_S);
+            }
+            *verdicts.entry(f.route.map(|v| v.as_str())).or_insert(0) += 1;
             if f.controller == Controller::Rwa {
                 assert!(
                     max_segment_rotation(&c.scenario) <= 90f64.to_radians() + 1e-9,
@@ -1570,6 +1764,14 @@ mod tests {
             assert!(x >= 30, "rwa {rwa} rcs {rcs} beyond {beyond} moving {moving} timed {timed} park {park} sun {sun}");
         }
         assert!(cones[1..=4].iter().all(|&n| n >= 20), "{cones:?}");
+        // the oracle finds routes, proves some absent, and leaves some undecided
+        eprintln!("oracle verdicts: {verdicts:?}");
+        for v in ["exists", "none", "undecided"] {
+            assert!(
+                verdicts.get(&Some(v)).is_some_and(|&n| n > 0),
+                "{verdicts:?}"
+            );
+        }
     }
 
     #[test]

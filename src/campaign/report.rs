@@ -144,9 +144,11 @@ pub fn markdown(doc: &Value) -> String {
     table(&mut o, &["", "cases"], &rows);
     let _ = writeln!(o, "## Rejoin\n");
     table(&mut o, &["", ""], &kv_rows(&doc["rejoin"]));
+    route_section(&mut o, doc);
     let _ = writeln!(o, "## Distributions\n");
     let head = [
-        "metric", "count", "min", "p1", "p5", "p25", "p50", "p75", "p95", "p99", "max", "mean",
+        "metric", "count", "min", "p1", "p5", "p25", "p50", "p75", "p90", "p95", "p99", "max",
+        "mean",
     ];
     let mut rows = Vec::new();
     let d = &doc["distributions"];
@@ -155,7 +157,7 @@ pub fn markdown(doc: &Value) -> String {
     for (k, v) in &all {
         let mut r = vec![format!("`{k}`"), cell(&v["count"])];
         for p in [
-            "min", "p1", "p5", "p25", "p50", "p75", "p95", "p99", "max", "mean",
+            "min", "p1", "p5", "p25", "p50", "p75", "p90", "p95", "p99", "max", "mean",
         ] {
             r.push(cell(&v[p]));
         }
@@ -301,6 +303,75 @@ pub fn markdown(doc: &Value) -> String {
     }
     table(&mut o, &["", ""], &rows);
     o
+}
+
+/// The route section: the oracle's verdicts over the cases that expect a rejoin, what became of the
+/// engaged ones by verdict, the cases where a route exists and CMT did not rejoin (the target is
+/// none) with their pictures, and how often the planner knew no route.
+fn route_section(o: &mut String, doc: &Value) {
+    let r = &doc["route"];
+    let _ = writeln!(o, "## Routes (the oracle, `docs/CAMPAIGN.md`)\n");
+    let _ = writeln!(
+        o,
+        "Cases whose ACM's final attitude is legal, by the route oracle's verdict (clearance {} rad); \
+         engaged: avoidance engaged; rejoined: CMT rejoined ACM by the end; demoted: DROP/KEEP demoted \
+         a constraint.\n",
+        cell(&r["oracle"]["clearance_rad"])
+    );
+    let rows: Vec<Vec<String>> = [
+        ("exists", "a route exists: should rejoin"),
+        ("none", "no route exists: DROP/KEEP expected"),
+        (
+            "undecided",
+            "undecided (a narrower passage, or only through timed cones)",
+        ),
+    ]
+    .iter()
+    .map(|(k, what)| {
+        let v = &r[*k];
+        vec![
+            what.to_string(),
+            cell(&r["oracle"][*k]),
+            cell(&v["engaged"]),
+            cell(&v["rejoined"]),
+            cell(&v["demoted"]),
+        ]
+    })
+    .collect();
+    table(
+        o,
+        &["verdict", "cases", "engaged", "rejoined", "demoted"],
+        &rows,
+    );
+    let _ = writeln!(
+        o,
+        "**Route exists but not rejoined: {}** (target 0).\n",
+        cell(&r["not_rejoined_with_route"])
+    );
+    let list = r["not_rejoined_with_route_cases"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    if !list.is_empty() {
+        let rows: Vec<Vec<String>> = list
+            .iter()
+            .map(|e| {
+                vec![
+                    e["index"].to_string(),
+                    format!("[{0}]({0})", cell(&e["scenario"])),
+                    cell(&e["run_dir"]),
+                    pictures(doc, e),
+                ]
+            })
+            .collect();
+        table(o, &["case", "scenario", "run dir", "pictures"], &rows);
+        worst_picture(o, doc, &list[0]);
+    }
+    let _ = writeln!(
+        o,
+        "The planner over every case (summary.json `route` of each run):\n"
+    );
+    table(o, &["", "cases / events"], &kv_rows(&r["planner"]));
 }
 
 /// Whether the pictures of a listed case's kept run directory were drawn (`pictures` in

@@ -921,7 +921,7 @@ impl Detection {
             Ok(RouteEvent::Planned) => (Severity::ActivityHi, EventKind::RoutePlanned),
             Ok(RouteEvent::Stall) => (Severity::WarningLo, EventKind::Stall),
             Ok(RouteEvent::NoRoute) => (Severity::WarningHi, EventKind::NoRoute),
-            Ok(RouteEvent::Unknown) => (Severity::WarningLo, EventKind::NoRoute),
+            Ok(RouteEvent::Unknown) => (Severity::WarningLo, EventKind::RouteUnknown),
             _ => return,
         };
         o.event(Event::new(k, sev, kind, r.note.as_str()));

@@ -178,7 +178,7 @@ pub fn update(
         cx.plan(&mut r, 0, &why, &mut note);
     }
     advance(&cx.space_of(&r), start, &mut r);
-    if let Some(why) = stalled(&mut r, epoch, goal_moved(prev, goal)) {
+    if let Some(why) = stalled(&mut r, epoch, goal_moved(prev, goal), ctx.p.goal_tolerance) {
         cx.after_stall(&mut r, &why, &mut note);
     }
     let target = if r.status == RouteStatus::Planned.code() && r.next < r.n_waypoints {
@@ -395,13 +395,14 @@ fn advance(space: &Space, start: &PathState, r: &mut Route) {
 }
 
 /// The progress watch: a stall is no progress for [`STALL_S`], or mode chatter without progress for
-/// [`CHATTER_QUIET_S`], while the goal stands still. Returns why, and resets the watch.
-fn stalled(r: &mut Route, epoch: u64, moved: f64) -> Option<String> {
+/// [`CHATTER_QUIET_S`], while the goal stands still and is more than `reached` (the goal tolerance)
+/// away. Returns why, and resets the watch.
+fn stalled(r: &mut Route, epoch: u64, moved: f64, reached: f64) -> Option<String> {
     if r.status != RouteStatus::Planned.code() {
         return None;
     }
     let fresh = r.event == RouteEvent::Planned.code() || r.best_epoch == 0;
-    if fresh || moved > GOAL_STILL {
+    if fresh || moved > GOAL_STILL || r.left <= reached {
         r.best_left = r.left;
         r.best_epoch = epoch;
         return None;
@@ -641,19 +642,24 @@ mod tests {
         let window = (STALL_S / 2.0) as u64; // avoidance cycles in STALL_S
         let mut r = planned(1.0, CYCLE);
         for k in 2..=window {
-            assert!(stalled(&mut r, k * CYCLE, 0.0).is_none(), "cycle {k}");
+            assert!(stalled(&mut r, k * CYCLE, 0.0, 1e-3).is_none(), "cycle {k}");
         }
-        assert!(stalled(&mut r, (window + 1) * CYCLE, 0.0).is_some());
+        assert!(stalled(&mut r, (window + 1) * CYCLE, 0.0, 1e-3).is_some());
         // the watch restarted there; steady progress never stalls
         let mut r = planned(1.0, CYCLE);
         for k in 2..=3 * window {
             r.left = 1.0 - 0.01 * k as f64;
-            assert!(stalled(&mut r, k * CYCLE, 0.0).is_none(), "cycle {k}");
+            assert!(stalled(&mut r, k * CYCLE, 0.0, 1e-3).is_none(), "cycle {k}");
         }
         // nor does a goal that keeps moving (ACM's slew): the watch restarts every cycle
         let mut r = planned(1.0, CYCLE);
         for k in 2..=3 * window {
-            assert!(stalled(&mut r, k * CYCLE, 2.0 * GOAL_STILL).is_none());
+            assert!(stalled(&mut r, k * CYCLE, 2.0 * GOAL_STILL, 1e-3).is_none());
+        }
+        // nor resting at a goal reached
+        let mut r = planned(5e-4, CYCLE);
+        for k in 2..=3 * window {
+            assert!(stalled(&mut r, k * CYCLE, 0.0, 1e-3).is_none());
         }
     }
 
@@ -671,7 +677,7 @@ mod tests {
                     Mode::Circulate
                 },
             );
-            if stalled(&mut r, k * CYCLE, 0.0).is_some() {
+            if stalled(&mut r, k * CYCLE, 0.0, 1e-3).is_some() {
                 stall_at = Some(k);
                 break;
             }
