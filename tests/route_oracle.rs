@@ -86,16 +86,21 @@ fn problem(
     )
 }
 
-fn check(p: &Problem) -> Result<(), TestCaseError> {
+/// The planner on a problem, with a budget large enough for its finest level.
+fn plan(p: &Problem) -> Search {
     let mut budget = Budget::new(400_000);
-    let planned = route::find(
+    route::find(
         &p.planner,
         Some(&p.planner),
         &p.start,
         &p.goal,
         C,
         &mut budget,
-    );
+    )
+}
+
+fn check(p: &Problem) -> Result<(), TestCaseError> {
+    let planned = plan(p);
     if oracle::route(&p.oracle, &p.start, &p.goal, GUARANTEED).is_some() {
         prop_assert!(
             matches!(planned, Search::Found(_)),
@@ -155,15 +160,7 @@ fn tool_planner_against_oracle_statistics() {
                 add("direct");
                 continue;
             }
-            let mut budget = Budget::new(400_000);
-            let planned = route::find(
-                &p.planner,
-                Some(&p.planner),
-                &p.start,
-                &p.goal,
-                C,
-                &mut budget,
-            );
+            let planned = plan(&p);
             let found = matches!(planned, Search::Found(_));
             let wide = oracle::route(&p.oracle, &p.start, &p.goal, GUARANTEED).is_some();
             let exists = oracle::route(&p.oracle, &p.start, &p.goal, oracle::ORACLE_CLEARANCE);

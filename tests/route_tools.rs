@@ -167,3 +167,36 @@ fn tool_generation_times() {
         println!("  {:.1} ms case {} {:?} {:?}", t.0, t.1, t.2, t.3);
     }
 }
+
+/// The time of one lattice search that spends its whole budget (the criterion bench
+/// `route_search/full_budget`'s belt), for a quick look without criterion.
+#[test]
+#[ignore = "tool: timing"]
+fn tool_full_budget_search_time() {
+    use cmt_core::avoid::follow::{PLAN_BUDGET, ROUTE_CLEARANCE};
+    use cmt_math::{exp_rot, Rot, Vec3};
+    let belt: Vec<Cone> = (0..10)
+        .map(|k| Cone {
+            c: exp_rot(&(Vec3::z() * (k as f64 * std::f64::consts::PI / 5.0))) * Vec3::x(),
+            b: Vec3::x(),
+            half: 22f64.to_radians(),
+        })
+        .collect();
+    let space = Space::new(&belt);
+    let start = Rot::rotation_between(&Vec3::x(), &Vec3::z()).unwrap();
+    let goal = Rot::rotation_between(&Vec3::x(), &-Vec3::z()).unwrap();
+    for _ in 0..3 {
+        let mut b = Budget::new(PLAN_BUDGET);
+        let t0 = std::time::Instant::now();
+        let out = search_level(&space, &start, &goal, 64, ROUTE_CLEARANCE, &mut b);
+        let dt = t0.elapsed().as_secs_f64() * 1e3;
+        if let cmt_core::route::LevelOutcome::Found(p) = &out {
+            let least = p
+                .iter()
+                .map(|r| space.clearance(r))
+                .fold(f64::INFINITY, f64::min);
+            println!("found {} nodes, least clearance {least}", p.len());
+        }
+        println!("{} units in {dt:.1} ms", b.used);
+    }
+}

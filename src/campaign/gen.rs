@@ -57,6 +57,10 @@ pub const START_MARGIN_DEG: f64 = 3.0;
 pub const SETTLE_S: f64 = 600.0;
 /// Draws per case before giving up (the `base` family falls back to `random` after half of them).
 pub const MAX_ATTEMPTS: u32 = 200;
+/// The longest the oracle's route may take at the slowest rate, s: the recorder's rejoin bound (1200 s
+/// engaged while ACM's command is legal) less the time to engage, go round and settle (a draw whose
+/// route takes longer could not keep SPEC §8.5's bound, as a slew too long for RWA could not).
+pub const ROUTE_FIT_S: f64 = 900.0;
 /// Times a case's duration is lengthened for the oracle's route before the case is given up.
 pub const MAX_EXTENSIONS: usize = 4;
 /// ACM's goal counts as legal (a rejoin is expected) when every AVOID cone stays this far outside, deg.
@@ -1167,15 +1171,37 @@ fn gen_shared(rng: &mut CaseRng, cx: &Ctx) -> Draft {
     d
 }
 
+/// One slew from `r0` of at least `min_deg`, and with probability `p_second` a second one (at least
+/// 20°) from where it ends.
+fn slews(rng: &mut CaseRng, r0: Rot, max: f64, min_deg: f64, p_second: f64) -> Vec<Slew> {
+    let mut out = vec![random_slew(rng, r0, max, min_deg)];
+    if rng.chance(p_second) {
+        let from = out[0].to();
+        out.push(random_slew(rng, from, max, 20.0));
+    }
+    out
+}
+
+/// ACM's script of slews: each a segment ([`Ctx::slew_segment`]), a 30–120 s hold between two; and
+/// whether some slew is beyond the limits.
+fn push_slews(rng: &mut CaseRng, cx: &Ctx, d: &mut Draft, slews: &[Slew]) {
+    let mut beyond = false;
+    for (i, s) in slews.iter().enumerate() {
+        if i > 0 {
+            d.segments.push(hold(rng.range(30.0, 120.0).round()));
+        }
+        let (seg, b) = cx.slew_segment(rng, d.controller, s);
+        beyond |= b;
+        d.segments.push(seg);
+    }
+    d.acm_beyond_limits = beyond;
+}
+
 fn gen_random(rng: &mut CaseRng, cx: &Ctx) -> Draft {
     let ctrl = cx.controller(rng);
     let r0 = rng.rotation();
     let max = cx.max_slew(ctrl);
-    let mut slews = vec![random_slew(rng, r0, max, 20.0)];
-    if rng.chance(0.3) {
-        let from = slews[0].to();
-        slews.push(random_slew(rng, from, max, 20.0));
-    }
+    let slews = slews(rng, r0, max, 20.0, 0.3);
     let nc = rng.int(1, 4) as usize;
     let nb = rng.int(1, nc.min(3) as u64) as usize;
     let bodies: Vec<(String, Vec3)> = (0..nb)
@@ -1256,16 +1282,7 @@ fn gen_random(rng: &mut CaseRng, cx: &Ctx) -> Draft {
             d.body.push((n.clone(), *b));
         }
     }
-    let mut beyond = false;
-    for (i, s) in slews.iter().enumerate() {
-        if i > 0 {
-            d.segments.push(hold(rng.range(30.0, 120.0).round()));
-        }
-        let (seg, b) = cx.slew_segment(rng, ctrl, s);
-        beyond |= b;
-        d.segments.push(seg);
-    }
-    d.acm_beyond_limits = beyond;
+    push_slews(rng, cx, &mut d, &slews);
     maybe_move(rng, &mut d, 0.25);
     d.drop_timeout_s = cx.drop_timeout(rng);
     d
@@ -1280,12 +1297,7 @@ fn gen_random(rng: &mut CaseRng, cx: &Ctx) -> Draft {
 fn gen_stall(rng: &mut CaseRng, cx: &Ctx) -> Draft {
     let ctrl = cx.controller(rng);
     let r0 = rng.rotation();
-    let max = cx.max_slew(ctrl);
-    let mut slews = vec![random_slew(rng, r0, max, 50.0)];
-    if rng.chance(0.4) {
-        let from = slews[0].to();
-        slews.push(random_slew(rng, from, max, 20.0));
-    }
+    let slews = slews(rng, r0, cx.max_slew(ctrl), 50.0, 0.4);
     let b1 = if rng.chance(0.3) {
         Vec3::x()
     } else {
@@ -1398,17 +1410,8 @@ fn gen_stall(rng: &mut CaseRng, cx: &Ctx) -> Draft {
             c.drop_keep = "DROP".into();
         }
     }
-    let mut beyond = false;
-    for (i, s) in slews.iter().enumerate() {
-        if i > 0 {
-            d.segments.push(hold(rng.range(30.0, 120.0).round()));
-        }
-        let (seg, b) = cx.slew_segment(rng, ctrl, s);
-        beyond |= b;
-        d.segments.push(seg);
-    }
+    push_slews(rng, cx, &mut d, &slews);
     d.segments.push(hold(100.0));
-    d.acm_beyond_limits = beyond;
     maybe_move(rng, &mut d, 0.15);
     d.drop_timeout_s = cx.drop_timeout(rng);
     d
@@ -1619,6 +1622,12 @@ pub fn generate(base: &Base, seed: u64, index: u64, path: &str) -> Result<Case, 
                     return Ok((facts, text, sc));
                 };
                 let w_min = Ellipsoid::new(sc.limits.active_set().rate).min_axis();
+                if length / w_min > ROUTE_FIT_S {
+                    return Err(format!(
+                        "the oracle's route takes {:.0} s at the slowest rate",
+                        length / w_min
+                    ));
+                }
                 let need =
                     ((facts.acm_slew_end_s + length / w_min + SETTLE_S) / 10.0).ceil() * 10.0;
                 if need <= sc.duration_s {
@@ -1739,6 +1748,7 @@ mod tests {
             if let Some(super::super::oracle::Verdict::Exists { length }) = f.route {
                 let w_min = Ellipsoid::new(c.scenario.limits.active_set().rate).min_axis();
                 assert!(c.scenario.duration_s >= f.acm_slew_end_s + length / w_min + SETTLE_S);
+                assert!(length / w_min <= ROUTE_FIT_S, "case {i}");
             }
             *verdicts.entry(f.route.map(|v| v.as_str())).or_insert(0) += 1;
             if f.controller == Controller::Rwa {

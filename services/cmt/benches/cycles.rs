@@ -29,6 +29,12 @@
 //! - `avoid_engaged/N`: every avoidance request of the engaged run, round-robin.
 //! - `avoid_slowest_captured/N`: the captured request that took longest in a timing pre-pass (minimum
 //!   of 41 runs per request); the pre-pass also prints the percentiles of the per-request cost.
+//! - `avoid_route/{plan,no_route,follow}`: the avoidance cycles of two route workloads
+//!   (`workload::route_workloads`: an overlapping pair across ACM's slew, a ring round ACM's goal) in
+//!   which a route was planned, re-planned or extended; the planner proved that no route exists; a
+//!   planned route was followed without planning.
+//! - `route_search/full_budget`: one lattice search that spends its whole budget (a belt of cones
+//!   between the two ends): the most one search costs.
 //! - `avoid_all_candidates/N` (N ≥ 1): a hand-built request in which no constraint is imminent at the
 //!   apply time yet every candidate (Clear, Circulate ×3, brake) is checked over all 16 steps and rejected
 //!   at the last one, so Escape is chosen (no candidate reaches the escape rollout, and the escape
@@ -41,14 +47,19 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use cmt_core::avoid::avoid;
+use cmt_core::avoid::follow::{PLAN_BUDGET, ROUTE_CLEARANCE};
+use cmt_core::route::{search_level, Budget, Cone, LevelOutcome, Space};
 use cmt_core::workload::{
-    all_candidates_request, cases, classify, record, timed_lens, ConstRate, Snap, NS,
+    all_candidates_request, cases, classify, record, route_workloads, timed_lens, ConstRate, Snap,
+    NS,
 };
+use cmt_math::exp_rot;
 use cmt_math::{Rot, Vec3};
 use criterion::measurement::WallTime;
 use criterion::{
     criterion_group, criterion_main, BatchSize, BenchmarkGroup, BenchmarkId, Criterion,
 };
+use ipc_types::{AvoidRequest, RouteEvent, RouteStatus};
 
 // ---------------------------------------------------------------------------------------------------
 
@@ -226,6 +237,8 @@ fn benches(c: &mut Criterion) {
     }
     g.finish();
 
+    avoid_route(c);
+
     let mut g = c.benchmark_group("avoid_all_candidates");
     for &n in NS.iter().filter(|&&n| n >= 1) {
         let req = all_candidates_request(n);
@@ -238,6 +251,100 @@ fn benches(c: &mut Criterion) {
             b.iter(|| avoid(black_box(&req), 1))
         });
     }
+    g.finish();
+}
+
+/// The avoidance cycles of the route workloads ([`route_workloads`]), by what the route did in them:
+/// `plan` (a route planned, re-planned or extended), `no_route` (the planner's proof that none
+/// exists), `follow` (a planned route followed, nothing planned). Percentiles over the captured
+/// requests of each kind (minimum of 21 runs each), then each kind round-robin.
+fn avoid_route(c: &mut Criterion) {
+    let mut kinds: Vec<(&str, Vec<AvoidRequest>)> = vec![
+        ("plan", Vec::new()),
+        ("no_route", Vec::new()),
+        ("follow", Vec::new()),
+    ];
+    for (name, world, entries, acm, cycles) in route_workloads() {
+        for r in record(&world, &entries, &acm, cycles).requests {
+            let route = avoid(&r, 1).route;
+            let k = match RouteEvent::try_from(route.event) {
+                Ok(RouteEvent::Planned | RouteEvent::Stall) => 0,
+                Ok(RouteEvent::NoRoute) => 1,
+                _ if route.status == RouteStatus::Planned.code() => 2,
+                _ => continue,
+            };
+            kinds[k].1.push(r);
+        }
+        eprintln!("route workload {name}: recorded");
+    }
+    let mut g = c.benchmark_group("avoid_route");
+    for (kind, reqs) in &kinds {
+        assert!(!reqs.is_empty(), "no {kind} request in the route workloads");
+        let mut costs: Vec<f64> = reqs
+            .iter()
+            .map(|r| {
+                min_ns(
+                    &mut || {
+                        black_box(avoid(black_box(r), 1));
+                    },
+                    21,
+                )
+            })
+            .collect();
+        costs.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        let pct = |p: f64| costs[((costs.len() - 1) as f64 * p).round() as usize] / 1e3;
+        eprintln!(
+            "avoid_route/{kind}: {} requests (min of 21 runs each): p50 {:.1} us, p99 {:.1} us, max {:.1} us",
+            costs.len(),
+            pct(0.5),
+            pct(0.99),
+            pct(1.0)
+        );
+        let mut i = 0usize;
+        g.bench_function(BenchmarkId::from_parameter(kind), |b| {
+            b.iter(|| {
+                let r = &reqs[i % reqs.len()];
+                i += 1;
+                avoid(black_box(r), 1)
+            })
+        });
+    }
+    g.finish();
+    route_search_budget(c);
+}
+
+/// One lattice search that spends its whole budget ([`PLAN_BUDGET`] units at π/64): a belt of ten
+/// overlapping 22° cones round the equator for body vector x, the start pointing x north and the goal
+/// south, so both ends' components are half the sphere's directions times every twist. The most a
+/// search can cost; a plan makes at most two, a cycle at most three (docs/DESIGN.md).
+fn route_search_budget(c: &mut Criterion) {
+    let belt: Vec<Cone> = (0..10)
+        .map(|k| Cone {
+            c: exp_rot(&(Vec3::z() * (k as f64 * std::f64::consts::PI / 5.0))) * Vec3::x(),
+            b: Vec3::x(),
+            half: 22f64.to_radians(),
+        })
+        .collect();
+    let space = Space::new(&belt);
+    let (start, goal) = (
+        Rot::rotation_between(&Vec3::x(), &Vec3::z()).unwrap(),
+        Rot::rotation_between(&Vec3::x(), &-Vec3::z()).unwrap(),
+    );
+    let run = || {
+        let mut b = Budget::new(PLAN_BUDGET);
+        let out = search_level(&space, &start, &goal, 64, ROUTE_CLEARANCE, &mut b);
+        (out, b.used)
+    };
+    let (out, used) = run();
+    assert_eq!(
+        out,
+        LevelOutcome::OutOfBudget,
+        "the belt search must spend its budget"
+    );
+    eprintln!("route_search/full_budget: {used} work units");
+    let mut g = c.benchmark_group("route_search");
+    g.sample_size(10);
+    g.bench_function("full_budget", |b| b.iter(|| black_box(run())));
     g.finish();
 }
 

@@ -1230,9 +1230,10 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
     Some((mk(Mode::Escape, a), ctx, start))
 }
 
-/// The global route ([`follow`]): the local laws head for its next waypoint, round the cones the way
-/// the route goes (the flow field's orientations toward the waypoint, fresh each cycle, instead of the
-/// latches).
+/// The global route ([`follow`]): the local laws head for its next waypoint (or the goal itself),
+/// round the cones the way the route goes: while a route is followed, the flow field's orientations
+/// are those toward that target, fresh each cycle, instead of the latches (latched toward wherever the
+/// goal was at first imminence, they can send Circulate round a cone the other way).
 fn follow_route(
     ctx: &mut Ctx,
     req: &AvoidRequest,
@@ -1245,7 +1246,7 @@ fn follow_route(
         .map(|e| e.name)
         .collect();
     let fol = follow::update(ctx, start, goal, &req.route, req.header.epoch, &names);
-    if fol.on_waypoint() {
+    if fol.following() {
         let mut lat = [0i32; MAX_CONSTRAINTS];
         latch(ctx, start, &fol.target.r, &mut lat);
         for c in ctx.active.iter_mut() {

@@ -102,7 +102,9 @@ impl Space {
         }
         let mut out = [f64::INFINITY; MAX_CONSTRAINTS];
         for (i, c) in self.cones.iter().enumerate() {
-            out[i] = angle_between(&p[self.body_of[i]], &c.c) - c.half;
+            // both unit vectors: the cosine's arc cosine (the angle is never near 0 or π where it
+            // matters, at a cone's edge)
+            out[i] = p[self.body_of[i]].dot(&c.c).clamp(-1.0, 1.0).acos() - c.half;
         }
         out
     }
@@ -344,6 +346,8 @@ const FRESH: Side = Side {
 struct Node {
     ijk: Ijk,
     clr: f64,
+    /// Attitude angle to CMT's state (the goal side's heuristic).
+    to_start: f64,
     side: [Side; 2],
 }
 
@@ -352,18 +356,20 @@ struct Node {
 struct Nodes<'a> {
     lat: Lattice,
     space: &'a Space,
+    start: Rot,
     span: i32,
     index: Vec<u32>,
     arena: Vec<Node>,
 }
 
 impl<'a> Nodes<'a> {
-    fn new(lat: Lattice, space: &'a Space) -> Nodes<'a> {
+    fn new(lat: Lattice, space: &'a Space, start: Rot) -> Nodes<'a> {
         let span = (lat.shell() / lat.h).ceil() as i32 + 1;
         let side = (2 * span + 1) as usize;
         Nodes {
             lat,
             space,
+            start,
             span,
             index: vec![0; side * side * side],
             arena: Vec::new(),
@@ -380,9 +386,11 @@ impl<'a> Nodes<'a> {
     fn get(&mut self, n: Ijk) -> u32 {
         let k = self.flat(&n);
         if self.index[k] == 0 {
+            let r = self.lat.attitude(&n);
             self.arena.push(Node {
                 ijk: n,
-                clr: self.space.clearance(&self.lat.attitude(&n)),
+                clr: self.space.clearance(&r),
+                to_start: cmt_math::attitude_angle(&r, &self.start),
                 side: [FRESH; 2],
             });
             self.index[k] = self.arena.len() as u32;
@@ -408,7 +416,7 @@ pub fn search_level(
     budget: &mut Budget,
 ) -> LevelOutcome {
     let lat = Lattice::new(divisions, *goal);
-    let mut nodes = Nodes::new(lat, space);
+    let mut nodes = Nodes::new(lat, space, *start);
     let roots = [*start, *goal];
     let mut open: [Open; 2] = [BinaryHeap::new(), BinaryHeap::new()];
     let mut seq = 0u64;
@@ -417,7 +425,7 @@ pub fn search_level(
         let to = if side == 0 {
             lat.distance_to_goal(&n.ijk)
         } else {
-            cmt_math::attitude_angle(&lat.attitude(&n.ijk), start)
+            n.to_start
         };
         n.side[side].g + HEURISTIC_WEIGHT * to
     };

@@ -263,6 +263,63 @@ pub fn timed_lens() -> (World, Vec<ConstraintEntry>) {
     (world, entries)
 }
 
+/// The route workloads of the criterion group `avoid_route`, each with ACM's slew and the cycles to
+/// record: two overlapping hard cones on body vector X across ACM's 138° slew about z at 0.5°/s (a
+/// route round their union is planned, cut short, extended and followed: `config/route_overlap_pair`'s
+/// pair), and a ring of six overlapping 9° cones 15° round ACM's goal direction for X (no route: the
+/// planner's proof; `config/dropkeep_ring`'s ring), ACM slewing X into it from 60° away.
+pub fn route_workloads() -> [(&'static str, World, Vec<ConstraintEntry>, ConstRate, u64); 2] {
+    let azel = |az: f64, el: f64| {
+        Vec3::new(
+            deg(el).cos() * deg(az).cos(),
+            deg(el).cos() * deg(az).sin(),
+            deg(el).sin(),
+        )
+    };
+    let pair = World {
+        inertial: vec![
+            ("C1".into(), azel(62.7, -8.3), Vec3::zeros()),
+            ("C2".into(), azel(33.7, -23.3), Vec3::zeros()),
+        ],
+        body: vec![("X".into(), Vec3::x())],
+    };
+    let pair_cones = vec![
+        entry("K1", "C1", "X", 24.7, 0.0, 0.0),
+        entry("K2", "C2", "X", 19.8, 0.0, 0.0),
+    ];
+    let slew = ConstRate::new(Rot::identity(), Vec3::z() * deg(0.5), 8 * 276);
+    let mut ring = World {
+        inertial: Vec::new(),
+        body: vec![("X".into(), Vec3::x())],
+    };
+    let mut ring_cones = Vec::new();
+    for k in 0..6 {
+        let (az, el) = (
+            15.0 * (60.0 * k as f64).to_radians().cos(),
+            15.0 * (60.0 * k as f64).to_radians().sin(),
+        );
+        ring.inertial
+            .push((format!("S{k}"), azel(az, el), Vec3::zeros()));
+        ring_cones.push(entry(
+            &format!("R{k}"),
+            &format!("S{k}"),
+            "X",
+            9.0,
+            0.0,
+            0.0,
+        ));
+    }
+    let into = ConstRate::new(
+        exp_rot(&(Vec3::z() * deg(60.0))),
+        Vec3::z() * deg(-0.5),
+        8 * 120,
+    );
+    [
+        ("pair", pair, pair_cones, slew, 8 * 500),
+        ("ring", ring, ring_cones, into, 8 * 400),
+    ]
+}
+
 // ---------------------------------------------------------------------------------------------------
 // Lock-step run that records what the benches replay.
 

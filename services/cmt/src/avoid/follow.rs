@@ -60,9 +60,9 @@ pub struct Follow {
 }
 
 impl Follow {
-    /// Heading for a waypoint (not the goal itself)?
-    pub fn on_waypoint(&self) -> bool {
-        self.route.status == RouteStatus::Planned.code() && self.route.next < self.route.n_waypoints
+    /// Following a planned route (to a waypoint, or on its last leg to the goal)?
+    pub fn following(&self) -> bool {
+        self.route.status == RouteStatus::Planned.code()
     }
 
     /// May the DROP/KEEP timer count? Only where no route exists or none is known (SPEC §8.5).
