@@ -385,6 +385,8 @@ fn fixed_campaign_findings_hold() {
         "case-006959",
         "case-007353",
         "case-008178",
+        "p2-case-000457",
+        "p2-case-004528",
     ] {
         let path = root()
             .join("tests/data/campaign_findings")
@@ -401,7 +403,7 @@ fn fixed_campaign_findings_hold() {
             assert_eq!(c["violated"], false, "{case}: {name} violated");
         }
         // the liveness findings (SPEC §8.5): stalls in a cusp that never (or too late) rejoined ACM
-        if ["case-000004", "case-003477"].contains(&case) {
+        if ["case-000004", "case-003477", "p2-case-004528"].contains(&case) {
             assert!(
                 s["rejoin_time_s"].is_f64(),
                 "{case}: did not rejoin ACM by the end of the run"
