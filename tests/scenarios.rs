@@ -387,6 +387,7 @@ fn fixed_campaign_findings_hold() {
         "case-008178",
         "p2-case-000457",
         "p2-case-004528",
+        "p2-case-009154",
     ] {
         let path = root()
             .join("tests/data/campaign_findings")

@@ -15,7 +15,7 @@
 
 use crate::avoid::{accumulate, near_distance_at, Active, Ctx, PathState};
 use crate::geom::{exit_time, Geo};
-use crate::table::{set_param, validate_ellipsoids, Slot, Table, TableError};
+use crate::table::{set_param, validate_ellipsoids, Constraint, Slot, Table, TableError};
 use cmt_math::{
     arr, attitude_angle, propagate_n, quat, rot, step_limited, v3, Ellipsoid, Rot, Vec3,
 };
@@ -135,6 +135,9 @@ pub struct Detection {
 struct ConsEval {
     geo: Option<Geo>,
     imminent: bool,
+    /// A timed cone's budget spent by the end of the look-ahead if CMT followed ACM's path from now,
+    /// s ([`carried_tacc`]).
+    carried: f64,
 }
 
 impl Detection {
@@ -499,6 +502,9 @@ impl Detection {
                     b: v3(&bv.dir),
                     half_angle: c.half_angle,
                 });
+                if let (true, Some(geo)) = (c.is_timed(), &evals[i].geo) {
+                    evals[i].carried = carried_tacc(slot.rt.tacc_cmt, geo, &samples, lookahead, c);
+                }
             }
         }
         let joint = self.joint_imminent(&evals, samples[samples.len() - 1], rate_e, accel_e);
@@ -545,8 +551,8 @@ impl Detection {
                         e_l.exit_rate(&rate_e),
                     )
                 };
-                (t_out > 0.0 && t_out > c.max_time - slot.rt.tacc_pred - timed_margin)
-                    || roll & (1 << i) != 0
+                let used = slot.rt.tacc_pred.max(evals[i].carried);
+                (t_out > 0.0 && t_out > c.max_time - used - timed_margin) || roll & (1 << i) != 0
             };
             if imminent && !slot.rt.imminent {
                 let (sev, kind) = if c.ctype == ConstraintType::Avoid {
@@ -1173,7 +1179,7 @@ impl Detection {
             let (true, Some(geo)) = (avoid(&slot), ev.geo) else {
                 continue;
             };
-            tacc[i] = slot.rt.tacc_pred;
+            tacc[i] = slot.rt.tacc_pred.max(ev.carried);
             let _ = active.push(Active {
                 timed: slot.c.is_timed(),
                 max_time: slot.c.max_time,
@@ -1244,6 +1250,27 @@ fn acm_samples(acm: &AttitudeState, lookahead: f64) -> [(Rot, Vec3); 5] {
         *s = (r, w);
     }
     out
+}
+
+/// CMT's accumulator of a timed cone carried along ACM's sampled path to the end of the look-ahead
+/// ([design]), each sample interval counted inside when either end is: the budget a rejoin or a
+/// pass-through would have spent by then. SPEC §4.2's predicted accumulator runs along ACM's path
+/// alone; while avoidance is engaged the two attitudes part and it can fall far below what CMT's body
+/// vector has really spent, so the timed check counts the larger of the two.
+fn carried_tacc(
+    tacc_cmt: f64,
+    geo: &Geo,
+    samples: &[(Rot, Vec3)],
+    lookahead: f64,
+    c: &Constraint,
+) -> f64 {
+    let dt = lookahead / (samples.len() - 1) as f64;
+    let inside = |j: usize| geo.theta(&samples[j].0, dt * j as f64) < c.half_angle;
+    (1..samples.len())
+        .fold(tacc_cmt, |t, j| {
+            accumulate(t, inside(j - 1) || inside(j), c.decay_rate, dt)
+        })
+        .min(c.max_time)
 }
 
 /// A state extrapolated by `cycles` detection cycles with its own acceleration.

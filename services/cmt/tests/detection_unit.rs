@@ -646,3 +646,63 @@ fn a_timed_cone_whose_exit_a_hard_cone_blocks_is_imminent_sooner() {
     // 2 mrad/s: stops short of the timed cone
     assert_eq!(mask(0.002, &entries), 0);
 }
+
+#[test]
+fn a_timed_check_counts_the_budget_cmt_has_spent_not_only_acms_path() {
+    // ACM at rest 0.1 rad deep in a timed cone (T 60 s): leaving from rest takes about 24 s at α_min.
+    // Detection alone (both accumulators 0) lets ACM stay. After an avoidance that kept CMT inside
+    // the cone for 40 s while ACM's path was elsewhere, SPEC §4.2's accumulator (along ACM's path) is
+    // still 0 but the body vector has 20 s left: following ACM now would overrun, so it is imminent.
+    let world = World {
+        inertial: vec![("Z".into(), Vec3::z(), Vec3::zeros())],
+        body: vec![("X".into(), Vec3::x())],
+    };
+    // a cone of half-angle π/2 − 0.2 rad about ẑ; x̂ tilted 0.3 rad toward ẑ: 0.1 rad inside
+    let half = (std::f64::consts::FRAC_PI_2 - 0.2).to_degrees();
+    let acm = ConstRate {
+        r0: exp_rot(&(Vec3::y() * -0.3)),
+        w: Vec3::zeros(),
+    };
+    let (i, b) = world.names();
+    let mut table = Table::new();
+    table
+        .add(
+            &entry("KT", "Z", "X", half, 60.0, 0.0),
+            &NameLists {
+                inertial: &i,
+                body: &b,
+            },
+        )
+        .unwrap();
+    let mut det = Detection::new(
+        DetectConfig {
+            table,
+            limits: limits_rcs(),
+            params: CmtParams::default(),
+        },
+        acm.at(0).state,
+    )
+    .unwrap();
+    let step = |det: &mut Detection, k: u64| {
+        let (a, v) = (acm.at(k), world.vectors(k));
+        det.step(&DetectInput {
+            epoch: k,
+            acm: Some(&a),
+            vectors: Some(&v),
+            avoid: None,
+            ground: &[],
+        })
+        .telemetry
+        .imminent_mask
+    };
+    assert_eq!(
+        step(&mut det, 0),
+        0,
+        "with the whole budget left ACM may stay"
+    );
+    let mut cp = det.checkpoint();
+    assert!(cp.runtime[0].tacc_pred < 1.0);
+    cp.runtime[0].tacc_cmt = 40.0;
+    let mut spent = Detection::restore(&cp, acm.at(0).state).unwrap();
+    assert_eq!(step(&mut spent, 1), 1, "20 s left cannot cover a 24 s exit");
+}
