@@ -264,9 +264,9 @@ fn validate(path: &Path) -> Outcome {
 }
 
 fn sim(path: &Path, out: &Path) -> Outcome {
-    let sc = match Scenario::load(path) {
+    let sc = match load(path) {
         Ok(s) => s,
-        Err(e) => return Outcome::BadInput(e.to_string()),
+        Err(o) => return o,
     };
     match cmt::sim::simulate(&sc, out) {
         Ok(o) if o.properties_ok => {
@@ -284,8 +284,8 @@ fn sim(path: &Path, out: &Path) -> Outcome {
             o.cycles,
             out.display()
         )),
-        Err(cmt::sim::SimError::Input(m)) => Outcome::BadInput(m),
-        Err(e) => Outcome::Internal(e.to_string()),
+        Err(cmt::sim::SimError::Input(m)) => Outcome::BadInput(format!("error: {m}")),
+        Err(e) => Outcome::Internal(format!("error: {e}")),
     }
 }
 

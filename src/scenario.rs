@@ -72,12 +72,14 @@ use std::fmt;
 use std::ops::Range;
 use std::path::Path;
 
-use cmt_acm::Segment;
-use cmt_core::table::{set_param, validate_limits, NameLists, Table, TableError};
+use cmt_acm::{Acm, Segment, Where as AcmWhere};
+use cmt_core::table::{
+    set_param, validate_ellipsoids, validate_limits, NameLists, Table, TableError,
+};
 use cmt_ivp::InertialModel;
 use ipc_types::{
-    CmtParams, ConstraintEntry, ConstraintType, Controller, DropKeep, Ellipsoids, GroundCommand,
-    Limits, Name, ParamId, MAX_BODY, MAX_CONSTRAINTS, MAX_INERTIAL,
+    compact, CmtParams, ConstraintEntry, ConstraintType, Controller, DropKeep, Ellipsoids,
+    GroundCommand, Limits, Name, ParamId, MAX_BODY, MAX_CONSTRAINTS, MAX_INERTIAL,
 };
 use toml::de::{DeArray, DeTable, DeValue};
 use toml::Spanned;
@@ -185,12 +187,12 @@ impl Scenario {
     /// Read and validate a scenario file.
     pub fn load(path: &Path) -> Result<Scenario, ScenarioError> {
         let shown = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+        let text = read_input(path).map_err(|message| ScenarioError {
             path: shown.clone(),
             line: 0,
             col: 0,
             key: "file".into(),
-            message: format!("cannot read: {e}"),
+            message,
         })?;
         Scenario::from_str(&text, &shown)
     }
@@ -227,6 +229,34 @@ impl Scenario {
         }
         t
     }
+}
+
+/// The largest scenario file read (the included ones are under 20 KiB).
+pub const MAX_SCENARIO_BYTES: u64 = 4 << 20;
+
+/// The text of an input file: a regular file (not a device, FIFO or directory) of at most
+/// [`MAX_SCENARIO_BYTES`], UTF-8.
+fn read_input(path: &Path) -> Result<String, String> {
+    use std::io::Read;
+    let f = std::fs::File::open(path).map_err(|e| format!("cannot read: {e}"))?;
+    let m = f.metadata().map_err(|e| format!("cannot read: {e}"))?;
+    if !m.is_file() {
+        return Err("not a regular file".into());
+    }
+    if m.len() > MAX_SCENARIO_BYTES {
+        return Err(format!(
+            "too large ({} bytes; a scenario is at most {MAX_SCENARIO_BYTES})",
+            m.len()
+        ));
+    }
+    let mut text = String::new();
+    f.take(MAX_SCENARIO_BYTES + 1)
+        .read_to_string(&mut text)
+        .map_err(|e| format!("cannot read: {e}"))?;
+    if text.len() as u64 > MAX_SCENARIO_BYTES {
+        return Err(format!("too large (more than {MAX_SCENARIO_BYTES} bytes)"));
+    }
+    Ok(text)
 }
 
 /// The direction of an inertial vector at t = 0.
@@ -366,7 +396,11 @@ fn number(cx: &Cx, key: &str, v: &Val) -> Res<f64> {
     };
     match x {
         Some(x) if x.is_finite() => Ok(x),
-        Some(x) => Err(cx.err(&v.span(), key, format!("must be a finite number (got {x})"))),
+        Some(x) => Err(cx.err(
+            &v.span(),
+            key,
+            format!("must be a finite number (got {})", compact(x)),
+        )),
         None => Err(cx.err(&v.span(), key, "number out of range")),
     }
 }
@@ -374,7 +408,11 @@ fn number(cx: &Cx, key: &str, v: &Val) -> Res<f64> {
 fn nonneg(cx: &Cx, key: &str, v: &Val) -> Res<f64> {
     let x = number(cx, key, v)?;
     if x < 0.0 {
-        return Err(cx.err(&v.span(), key, format!("must not be negative (got {x})")));
+        return Err(cx.err(
+            &v.span(),
+            key,
+            format!("must not be negative (got {})", compact(x)),
+        ));
     }
     Ok(x)
 }
@@ -382,9 +420,53 @@ fn nonneg(cx: &Cx, key: &str, v: &Val) -> Res<f64> {
 fn positive(cx: &Cx, key: &str, v: &Val) -> Res<f64> {
     let x = number(cx, key, v)?;
     if x <= 0.0 {
-        return Err(cx.err(&v.span(), key, format!("must be > 0 (got {x})")));
+        return Err(cx.err(&v.span(), key, format!("must be > 0 (got {})", compact(x))));
     }
     Ok(x)
+}
+
+/// A number in `(0, hi]` (`unit` for the message).
+fn positive_at_most(cx: &Cx, key: &str, v: &Val, hi: f64, unit: &str) -> Res<f64> {
+    let x = number(cx, key, v)?;
+    if !(x > 0.0 && x <= hi) {
+        return Err(cx.err(
+            &v.span(),
+            key,
+            format!("must be > 0 and at most {hi} {unit} (got {})", compact(x)),
+        ));
+    }
+    Ok(x)
+}
+
+/// A number in `[0, hi]` (`unit` for the message).
+fn nonneg_at_most(cx: &Cx, key: &str, v: &Val, hi: f64, unit: &str) -> Res<f64> {
+    let x = number(cx, key, v)?;
+    if !(0.0..=hi).contains(&x) {
+        return Err(cx.err(
+            &v.span(),
+            key,
+            format!(
+                "must not be negative and at most {hi} {unit} (got {})",
+                compact(x)
+            ),
+        ));
+    }
+    Ok(x)
+}
+
+/// A vector of three numbers, each of magnitude at most `hi` (`unit` for the message).
+fn bounded3(cx: &Cx, key: &str, v: &Val, hi: f64, unit: &str) -> Res<[f64; 3]> {
+    let xs = vecn::<3>(cx, key, v)?;
+    for (i, (x, e)) in xs.iter().zip(array(cx, key, v)?.iter()).enumerate() {
+        if x.abs() > hi {
+            return Err(cx.err(
+                &e.span(),
+                &format!("{key}[{i}]"),
+                format!("must be in [-{hi}, {hi}] {unit} (got {})", compact(*x)),
+            ));
+        }
+    }
+    Ok(xs)
 }
 
 fn string<'a>(cx: &Cx, key: &str, v: &'a Val) -> Res<&'a str> {
@@ -444,7 +526,7 @@ fn positive3(cx: &Cx, key: &str, v: &Val, what: &str) -> Res<[f64; 3]> {
             return Err(cx.err(
                 &e.span(),
                 &format!("{key}[{i}]"),
-                format!("{what} must be > 0 (got {x})"),
+                format!("{what} must be > 0 (got {})", compact(*x)),
             ));
         }
     }
@@ -613,6 +695,14 @@ fn syntax_key(text: &str, off: usize) -> Option<String> {
 // ---------------------------------------------------------------------------------------------------
 // the schema
 
+/// The longest scenario: a day of simulated time (691 200 rows, about 400 MB of telemetry).
+pub const MAX_DURATION_S: f64 = 86_400.0;
+/// Rates (deg/s) and accelerations (deg/s²) a scenario may ask of ACM or of an inertial vector: a
+/// turn a second, far beyond any spacecraft's.
+pub const MAX_RATE_DEG_S: f64 = 360.0;
+/// The longest scenario name.
+const MAX_NAME_CHARS: usize = 100;
+
 const ROOT_KEYS: &[&str] = &[
     "name",
     "duration_s",
@@ -654,8 +744,15 @@ fn parse(cx: &Cx) -> Res<Scenario> {
     if name.trim().is_empty() {
         return Err(cx.err(&name_v.span(), "name", "must not be empty"));
     }
+    if name.chars().any(char::is_control) || name.chars().count() > MAX_NAME_CHARS {
+        return Err(cx.err(
+            &name_v.span(),
+            "name",
+            format!("must be printable text of at most {MAX_NAME_CHARS} characters (no control characters such as escapes or newlines)"),
+        ));
+    }
     let dur_v = top.req(cx, "duration_s")?;
-    let duration_s = positive(cx, "duration_s", dur_v)?;
+    let duration_s = positive_at_most(cx, "duration_s", dur_v, MAX_DURATION_S, "s")?;
 
     let limits = parse_limits(cx, &table(cx, "limits", top.req(cx, "limits")?)?)?;
     let inertial = parse_inertial(cx, top.req(cx, "inertial_vector")?)?;
@@ -688,7 +785,7 @@ fn parse(cx: &Cx) -> Res<Scenario> {
         Some(v) => parse_faults(cx, v, duration_s)?,
         None => Vec::new(),
     };
-    Ok(Scenario {
+    let sc = Scenario {
         name,
         duration_s,
         limits,
@@ -702,7 +799,73 @@ fn parse(cx: &Cx) -> Res<Scenario> {
         ground,
         faults,
         source: cx.text.to_string(),
-    })
+    };
+    check_services(cx, &top, &sc)?;
+    Ok(sc)
+}
+
+/// The services' own checks, run here so that `validate` rejects exactly what `sim` and `run` would,
+/// at the key concerned: ACM's script (each segment planned), the plant's configuration, IVP's tables.
+fn check_services(cx: &Cx, top: &Tab, sc: &Scenario) -> Res<()> {
+    if let Err(e) = Acm::new(sc.acm_initial, sc.segments.clone()) {
+        let acm = table(cx, "acm", top.req(cx, "acm")?)?;
+        let (t, key) = match e.at {
+            AcmWhere::InitialAttitude => (acm, "initial_attitude"),
+            AcmWhere::Segment { index, .. } => {
+                let segs = tables(cx, &acm.path("segment"), acm.req(cx, "segment")?)?;
+                let key = match e.field {
+                    "max_rate" | "max_rate/max_accel" => "max_rate_deg_s",
+                    "max_accel" => "max_accel_deg_s2",
+                    "duration" => "duration_s",
+                    "rate" => "rate_deg_s",
+                    "accel" => "accel_deg_s2",
+                    "target" if segs[index].get("target").is_none() => "target_direction",
+                    other => other,
+                };
+                match segs.into_iter().nth(index) {
+                    Some(seg) => (seg, key),
+                    None => (acm, "segment"),
+                }
+            }
+        };
+        return Err(at_key(cx, &t, key, e.to_string()));
+    }
+    if let Some(p) = sc.plant.as_ref().filter(|p| p.enabled) {
+        if let Err(e) = crate::sim::plant_config(p).validate() {
+            use cmt_plant::PlantError as P;
+            let key = match e {
+                P::Inertia { .. } | P::InertiaTriangle { .. } => "inertia_kg_m2",
+                P::Bandwidth(_) | P::TooFastForSubsteps { .. } if p.bandwidth_rad_s.is_some() => {
+                    "bandwidth_rad_s"
+                }
+                P::Damping(_) | P::TooFastForSubsteps { .. } => "damping",
+                P::TorqueLimit {
+                    controller: Controller::Rwa,
+                    ..
+                } => "torque_limit_rwa_nm",
+                P::TorqueLimit { .. } => "torque_limit_rcs_nm",
+                _ => "enabled",
+            };
+            let t = table(cx, "plant", top.req(cx, "plant")?)?;
+            return Err(at_key(cx, &t, key, e.to_string()));
+        }
+    }
+    if let Err(e) = cmt_ivp::Ivp::new(sc.inertial.clone(), sc.body.clone()) {
+        return Err(cx.err(
+            &top.req(cx, "inertial_vector")?.span(),
+            "inertial_vector",
+            e.to_string(),
+        ));
+    }
+    Ok(())
+}
+
+/// An error at key `key` of table `t` (at the table itself when the file leaves the key out).
+fn at_key(cx: &Cx, t: &Tab, key: &str, msg: String) -> ScenarioError {
+    match t.get(key) {
+        Some(v) => cx.err(&v.span(), &t.path(key), msg),
+        None => cx.err(&t.span, &t.path(key), msg),
+    }
 }
 
 fn parse_faults(cx: &Cx, v: &Val, duration_s: f64) -> Res<Vec<TimedFault>> {
@@ -715,7 +878,10 @@ fn parse_faults(cx: &Cx, v: &Val, duration_s: f64) -> Res<Vec<TimedFault>> {
             return Err(cx.err(
                 &tv.span(),
                 &t.path("t_s"),
-                format!("{t_s} s is after the end of the scenario (duration_s = {duration_s})"),
+                format!(
+                    "{} s is after the end of the scenario (duration_s = {duration_s})",
+                    compact(t_s)
+                ),
             ));
         }
         let fv = t.req(cx, "fault")?;
@@ -744,7 +910,11 @@ fn parse_limits(cx: &Cx, t: &Tab) -> Res<Limits> {
         &Controller::names(),
     )?;
     let mut sets = [Ellipsoids::default(); 2];
-    for (set, k) in sets.iter_mut().zip(["RWA", "RCS"]) {
+    for ((set, k), ctrl) in sets
+        .iter_mut()
+        .zip(["RWA", "RCS"])
+        .zip([Controller::Rwa, Controller::Rcs])
+    {
         let s = table(cx, &t.path(k), t.req(cx, k)?)?;
         s.allow(
             cx,
@@ -767,6 +937,24 @@ fn parse_limits(cx: &Cx, t: &Tab) -> Res<Limits> {
             rate: rate.map(deg_to_rad),
             accel: accel.map(deg_to_rad),
         };
+        // CMT's own range check (the one ground commands meet), at the semi-axis concerned
+        if let Err(e) = validate_ellipsoids(ctrl, set) {
+            if let TableError::Ellipsoid { what, axis, .. } = e {
+                let key = if what == "rate" {
+                    "rate_deg_s"
+                } else {
+                    "accel_deg_s2"
+                };
+                if let Some(el) = s.get(key).and_then(|v| array(cx, key, v).ok()?.get(axis)) {
+                    return Err(cx.err(
+                        &el.span(),
+                        &format!("{}[{axis}]", s.path(key)),
+                        e.to_string(),
+                    ));
+                }
+            }
+            return Err(cx.err(&s.span, &s.key, e.to_string()));
+        }
     }
     let [rwa, rcs] = sets;
     let limits = Limits {
@@ -842,7 +1030,14 @@ fn parse_inertial(cx: &Cx, v: &Val) -> Res<Vec<(String, InertialModel)>> {
             (Some(d), None) => {
                 let dir = direction(cx, &t.path("direction"), d)?;
                 let nu = match t.get("angular_velocity_deg_s") {
-                    Some(w) => vecn::<3>(cx, &t.path("angular_velocity_deg_s"), w)?.map(deg_to_rad),
+                    Some(w) => bounded3(
+                        cx,
+                        &t.path("angular_velocity_deg_s"),
+                        w,
+                        MAX_RATE_DEG_S,
+                        "deg/s",
+                    )?
+                    .map(deg_to_rad),
                     None => [0.0; 3],
                 };
                 if nu.iter().all(|x| *x == 0.0) {
@@ -899,7 +1094,10 @@ fn parse_knots(cx: &Cx, key: &str, v: &Val) -> Res<InertialModel> {
                 return Err(cx.err(
                     &tv.span(),
                     &k.path("t_s"),
-                    format!("knot times must increase strictly (previous knot at {pt} s)"),
+                    format!(
+                        "knot times must increase strictly (previous knot at {} s)",
+                        compact(*pt)
+                    ),
                 ));
             }
             let dot: f64 = pd.iter().zip(d.iter()).map(|(a, b)| a * b).sum();
@@ -1109,13 +1307,20 @@ fn parse_acm(
             }
         };
         s.allow(cx, keys, &format!(" for a `{kind}` segment"))?;
-        let pos = |k: &str| -> Res<f64> { positive(cx, &s.path(k), s.req(cx, k)?) };
+        let rate = |k: &str| -> Res<f64> {
+            let unit = if k.ends_with("s2") {
+                "deg/s²"
+            } else {
+                "deg/s"
+            };
+            positive_at_most(cx, &s.path(k), s.req(cx, k)?, MAX_RATE_DEG_S, unit)
+        };
         let nonneg_req = |k: &str| -> Res<f64> { nonneg(cx, &s.path(k), s.req(cx, k)?) };
         let seg = match kind {
             "slew" => Segment::Slew {
                 to: quaternion(cx, &s.path("to"), s.req(cx, "to")?)?,
-                max_rate: deg_to_rad(pos("max_rate_deg_s")?),
-                max_accel: deg_to_rad(pos("max_accel_deg_s2")?),
+                max_rate: deg_to_rad(rate("max_rate_deg_s")?),
+                max_accel: deg_to_rad(rate("max_accel_deg_s2")?),
             },
             "hold" => Segment::Hold {
                 duration: nonneg_req("duration_s")?,
@@ -1174,16 +1379,28 @@ fn parse_acm(
                 Segment::Point {
                     body: b,
                     target,
-                    max_rate: deg_to_rad(pos("max_rate_deg_s")?),
-                    max_accel: deg_to_rad(pos("max_accel_deg_s2")?),
+                    max_rate: deg_to_rad(rate("max_rate_deg_s")?),
+                    max_accel: deg_to_rad(rate("max_accel_deg_s2")?),
                 }
             }
             _ => Segment::Scan {
-                rate: vecn::<3>(cx, &s.path("rate_deg_s"), s.req(cx, "rate_deg_s")?)?
-                    .map(deg_to_rad),
+                rate: bounded3(
+                    cx,
+                    &s.path("rate_deg_s"),
+                    s.req(cx, "rate_deg_s")?,
+                    MAX_RATE_DEG_S,
+                    "deg/s",
+                )?
+                .map(deg_to_rad),
                 duration: nonneg_req("duration_s")?,
                 accel: match s.get("accel_deg_s2") {
-                    Some(v) => deg_to_rad(nonneg(cx, &s.path("accel_deg_s2"), v)?),
+                    Some(v) => deg_to_rad(nonneg_at_most(
+                        cx,
+                        &s.path("accel_deg_s2"),
+                        v,
+                        MAX_RATE_DEG_S,
+                        "deg/s²",
+                    )?),
                     None => 0.0,
                 },
             },
@@ -1220,14 +1437,14 @@ fn parse_cmt(cx: &Cx, t: &Tab) -> Res<CmtParams> {
             Ok(()) => String::from("rejected"),
         };
         let si = if id.as_str().ends_with("_mrad") {
-            format!(" ({} rad)", param_to_si(*id, *x))
+            format!(" ({} rad)", compact(param_to_si(*id, *x)))
         } else {
             String::new()
         };
         return Err(cx.err(
             &v.span(),
             &t.path(id.as_str()),
-            format!("{} = {x}{si}: {why}", id.as_str()),
+            format!("{} = {}{si}: {why}", id.as_str(), compact(*x)),
         ));
     }
     Ok(p)
@@ -1276,7 +1493,10 @@ fn parse_ground_commands(cx: &Cx, v: &Val, duration_s: f64) -> Res<Vec<TimedGrou
             return Err(cx.err(
                 &tv.span(),
                 &t.path("t_s"),
-                format!("{t_s} s is after the end of the scenario (duration_s = {duration_s})"),
+                format!(
+                    "{} s is after the end of the scenario (duration_s = {duration_s})",
+                    compact(t_s)
+                ),
             ));
         }
         let cv = t.req(cx, "command")?;

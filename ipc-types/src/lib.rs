@@ -13,6 +13,9 @@
 
 use iceoryx2::prelude::*;
 
+mod num;
+pub use num::{compact, Compact};
+
 /// Detection (control) period, seconds.
 pub const DETECT_PERIOD_S: f64 = 0.125;
 /// Avoidance period in detection cycles (2 s).

@@ -35,7 +35,7 @@
 use cmt_math::{
     angle_between, arr, error_rot, error_vec, exp_rot, quat, rot, to_body, v3, Rot, Vec3,
 };
-use ipc_types::{AcmCommand, AttitudeState, Header, DETECT_PERIOD_S};
+use ipc_types::{compact, AcmCommand, AttitudeState, Header, DETECT_PERIOD_S};
 
 /// One scripted ACM segment. Angles in radians, rates rad/s, accelerations rad/s² (the scenario loader
 /// converts from the file's degrees). Quaternions `[q1,q2,q3,q4]`, inertial-to-body.
@@ -124,12 +124,13 @@ impl core::fmt::Display for AcmError {
         let n = self.field;
         match self.problem {
             Problem::NonFinite => write!(f, "{n} is not finite"),
-            Problem::NotPositive(v) => write!(f, "{n} must be positive, got {v}"),
-            Problem::Negative(v) => write!(f, "{n} must not be negative, got {v}"),
+            Problem::NotPositive(v) => write!(f, "{n} must be positive, got {}", compact(v)),
+            Problem::Negative(v) => write!(f, "{n} must not be negative, got {}", compact(v)),
             Problem::Zero => write!(f, "{n} has zero length"),
             Problem::TooLong(s) => write!(
                 f,
-                "{n} makes the script {s} s long, more than {MAX_CYCLES} control cycles"
+                "{n} makes the script {} s long, more than {MAX_CYCLES} control cycles",
+                compact(s)
             ),
         }
     }

@@ -4,8 +4,8 @@
 
 use heapless::Vec as HVec;
 use ipc_types::{
-    modify, CmtParams, ConstraintEntry, ConstraintType, Controller, DropKeep, Ellipsoids, Limits,
-    Name, ParamId, MAX_CONSTRAINTS,
+    compact, modify, CmtParams, ConstraintEntry, ConstraintType, Controller, DropKeep, Ellipsoids,
+    Limits, Name, ParamId, MAX_CONSTRAINTS,
 };
 
 /// One constraint, typed and validated.
@@ -68,6 +68,7 @@ pub enum TableError {
     Ellipsoid {
         set: Controller,
         what: &'static str,
+        axis: usize,
         value: f64,
     },
     Param {
@@ -91,20 +92,33 @@ impl core::fmt::Display for TableError {
             }
             TableError::HalfAngle(v) => write!(
                 f,
-                "half angle {v} rad ({:.6} deg) is not in (0, 180) deg",
+                "half angle {} rad ({:.6} deg) is not in (0, 180) deg",
+                compact(*v),
                 v.to_degrees()
             ),
             TableError::Negative { field, value } => {
-                write!(f, "{field} must not be negative (got {value})")
+                write!(f, "{field} must not be negative (got {})", compact(*value))
             }
             TableError::NonFinite(w) => write!(f, "{w} is not a finite number"),
             TableError::Code(w, c) => write!(f, "invalid {w} code {c}"),
-            TableError::Ellipsoid { set, what, value } => write!(
-                f,
-                "{set} {what} semi-axis must be finite and > 0 (got {value})"
-            ),
+            TableError::Ellipsoid {
+                set,
+                what,
+                axis,
+                value,
+            } => {
+                let unit = if *what == "rate" { "deg/s" } else { "deg/s²" };
+                let (lo, hi) = semi_axis_range(what);
+                write!(
+                    f,
+                    "{set} {what} semi-axis {axis}: {} {unit} is outside [{}, {}] {unit}",
+                    compact(value.to_degrees()),
+                    compact(lo.to_degrees()),
+                    compact(hi.to_degrees())
+                )
+            }
             TableError::Param { param, value, why } => {
-                write!(f, "parameter {param} = {value}: {why}")
+                write!(f, "parameter {param} = {}: {why}", compact(*value))
             }
             TableError::EmptyMask => write!(f, "MODIFY names no attribute to change"),
             TableError::InUse(n) => write!(
@@ -217,14 +231,31 @@ pub fn validate_entry(
     })
 }
 
-/// Check an ellipsoid set.
+/// Semi-axes an ellipsoid may have, rad/s: from far below any attitude controller's rate limit to far
+/// above (1e-4 to 90 deg/s); a semi-axis of 1e-300 made every rate ratio infinite.
+pub const RATE_SEMI_AXIS_RAD_S: (f64, f64) = (1e-4 * DEG, 90.0 * DEG);
+/// The same for acceleration semi-axes, rad/s² (1e-6 to 90 deg/s²).
+pub const ACCEL_SEMI_AXIS_RAD_S2: (f64, f64) = (1e-6 * DEG, 90.0 * DEG);
+const DEG: f64 = core::f64::consts::PI / 180.0;
+
+fn semi_axis_range(what: &str) -> (f64, f64) {
+    if what == "rate" {
+        RATE_SEMI_AXIS_RAD_S
+    } else {
+        ACCEL_SEMI_AXIS_RAD_S2
+    }
+}
+
+/// Check an ellipsoid set: every semi-axis finite and in its range.
 pub fn validate_ellipsoids(set: Controller, e: &Ellipsoids) -> Result<(), TableError> {
     for (xs, what) in [(&e.rate, "rate"), (&e.accel, "acceleration")] {
-        for &v in xs.iter() {
-            if !(v.is_finite() && v > 0.0) {
+        let (lo, hi) = semi_axis_range(what);
+        for (axis, &v) in xs.iter().enumerate() {
+            if !(lo..=hi).contains(&v) {
                 return Err(TableError::Ellipsoid {
                     set,
                     what,
+                    axis,
                     value: v,
                 });
             }
@@ -304,8 +335,9 @@ pub fn set_param(p: &mut CmtParams, id: ParamId, v: f64) -> Result<(), TableErro
             q.goal_tolerance = v
         }
         ParamId::DropTimeoutS => {
-            if v <= 0.0 {
-                return bad("must be > 0 s");
+            // at least one cycle, at most a day (a subnormal timeout had been accepted)
+            if !(ipc_types::DETECT_PERIOD_S..=86_400.0).contains(&v) {
+                return bad("must be in [0.125, 86400] s");
             }
             q.drop_timeout_s = v
         }

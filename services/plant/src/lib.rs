@@ -32,7 +32,9 @@
 //! `k + 1`.
 
 use cmt_math::{arr, attitude_angle, error_rot, error_vec, propagate, quat, rot, v3, Rot, Vec3};
-use ipc_types::{AttitudeState, CmtCommand, Controller, Header, PlantState, DETECT_PERIOD_S};
+use ipc_types::{
+    compact, AttitudeState, CmtCommand, Controller, Header, PlantState, DETECT_PERIOD_S,
+};
 use nalgebra::{Quaternion, UnitQuaternion};
 
 /// Largest accepted number of sub-steps per cycle.
@@ -108,22 +110,35 @@ impl core::fmt::Display for PlantError {
         use PlantError::*;
         match self {
             Inertia { axis, value } => {
-                write!(f, "plant inertia[{axis}] = {value} kg·m², must be positive and finite")
+                write!(
+                    f,
+                    "plant inertia[{axis}] = {} kg·m², must be positive and finite",
+                    compact(*value)
+                )
             }
             InertiaTriangle { inertia } => write!(
                 f,
                 "plant inertia {inertia:?} violates J_i ≤ J_j + J_k: not a rigid body"
             ),
-            Bandwidth(v) => write!(f, "plant bandwidth = {v} rad/s, must be positive and finite"),
-            Damping(v) => write!(f, "plant damping = {v}, must be positive and finite"),
+            Bandwidth(v) => write!(
+                f,
+                "plant bandwidth = {} rad/s, must be positive and finite",
+                compact(*v)
+            ),
+            Damping(v) => write!(
+                f,
+                "plant damping = {}, must be positive and finite",
+                compact(*v)
+            ),
             TorqueLimit {
                 controller,
                 axis,
                 value,
             } => write!(
                 f,
-                "plant torque_limit_{}[{axis}] = {value} N·m, must be positive and finite",
-                controller.as_str().to_lowercase()
+                "plant torque_limit_{}[{axis}] = {} N·m, must be positive and finite",
+                controller.as_str().to_lowercase(),
+                compact(*value)
             ),
             Substeps(n) => write!(f, "plant substeps = {n}, must be 1..={MAX_SUBSTEPS}"),
             TooFastForSubsteps {
@@ -132,8 +147,10 @@ impl core::fmt::Display for PlantError {
                 substeps,
             } => write!(
                 f,
-                "plant bandwidth {bandwidth} rad/s with damping {damping} is too high for {substeps} \
-                 substeps per cycle (bandwidth·max(1, 2·damping)·step must be ≤ {MAX_GAIN_STEP})"
+                "plant bandwidth {} rad/s with damping {} is too high for {substeps} substeps per \
+                 cycle (bandwidth·max(1, 2·damping)·step must be ≤ {MAX_GAIN_STEP})",
+                compact(*bandwidth),
+                compact(*damping)
             ),
             InitialAttitude => write!(f, "plant initial attitude is non-finite or zero"),
             InitialRate => write!(f, "plant initial rate is not finite"),
