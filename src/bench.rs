@@ -132,15 +132,6 @@ fn sleep_then_spin(t: i64) -> bool {
     true
 }
 
-fn run_id() -> String {
-    // the testbed's format (supervisor pid in hex + 8 hex digits of the clock): stale-run cleanup knows it
-    format!(
-        "{:x}{:08x}",
-        std::process::id(),
-        now_ns() as u64 & 0xffff_ffff
-    )
-}
-
 fn ping_opts() -> TopicOpts {
     TopicOpts {
         history: 0,
@@ -228,7 +219,10 @@ pub fn pong_main(run: &str, mode: &str) -> Result<(), String> {
 /// the periodic chain: caches and TLBs go cold between cycles); returns the one-way histogram (RTT/2, ns)
 /// and the policy used.
 fn pingpong(hop: Hop, n: usize, pace_ns: i64) -> Result<(Histogram<u64>, &'static str), String> {
-    let id = run_id();
+    // the pair's own run: a root path held while the pings last
+    let lease =
+        crate::runs::RunLease::create().map_err(|e| format!("the ping run's root path: {e}"))?;
+    let id = lease.id().to_string();
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let mut child = Command::new(exe)
         .args(["bench-pong", "--run", &id, "--mode", hop.name()])
@@ -316,7 +310,7 @@ fn pingpong(hop: Hop, n: usize, pace_ns: i64) -> Result<(Histogram<u64>, &'stati
     }
     let _ = child.kill();
     let _ = child.wait();
-    Bus::remove_run_files(&id);
+    crate::runs::remove_run_files(&id);
     r
 }
 
@@ -370,7 +364,7 @@ fn sample_memory(run_dir: &Path) -> Value {
         .ok()
         .and_then(|v| v["run_id"].as_str().map(str::to_string))
         .unwrap_or_default();
-    let files = crate::bus::shm_files(&id);
+    let files = crate::runs::shm_files(&id);
     let bytes: u64 = files
         .iter()
         .filter_map(|f| std::fs::metadata(f).ok())
@@ -668,7 +662,7 @@ pub fn main(o: &BenchOpts) -> Result<Value, String> {
     std::fs::create_dir_all(&o.out).map_err(|e| format!("{}: {e}", o.out.display()))?;
     let work = o.out.join("work");
     std::fs::create_dir_all(&work).map_err(|e| e.to_string())?;
-    crate::testbed::cleanup_stale_runs();
+    crate::runs::cleanup_stale_runs();
     let t_start = Instant::now();
     let mach = machine();
     let say = |s: &str| eprintln!("[{:6.1} s] {s}", t_start.elapsed().as_secs_f64());

@@ -2,7 +2,7 @@
 //! each topic paired with an event service of the same name so a publish wakes the subscribers' WaitSet.
 //!
 //! Each run gets its own iceoryx2 prefix and root path derived from a run id, so runs (and tests) in
-//! parallel never see each other's services; [`Bus::remove_run_files`] clears a run's root path.
+//! parallel never see each other's services (the run's identity, root path and cleanup: [`crate::runs`]).
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -53,24 +53,6 @@ pub mod topics {
     pub const RELEASE: &str = "cmt/release";
 }
 
-/// Root path of a run's iceoryx2 resources.
-pub fn run_root(run_id: &str) -> String {
-    format!("/tmp/cmt-iox2/{run_id}/")
-}
-
-/// The run's files in /dev/shm (iceoryx2 names them `<prefix><hash>…`, the prefix being `cmt_<run id>_`).
-pub fn shm_files(run_id: &str) -> Vec<std::path::PathBuf> {
-    let prefix = format!("cmt_{run_id}_");
-    std::fs::read_dir("/dev/shm")
-        .map(|rd| {
-            rd.flatten()
-                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-                .map(|e| e.path())
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
 /// One process's connection to a run.
 pub struct Bus {
     node: Node<ipc::Service>,
@@ -103,8 +85,14 @@ impl Bus {
         let mut config = Config::global_config().clone();
         let prefix = format!("cmt_{run_id}_");
         config.global.prefix = FileName::new(prefix.as_bytes()).map_err(err("run prefix"))?;
-        let root = run_root(run_id);
-        std::fs::create_dir_all(&root).map_err(err("run root path"))?;
+        // the root path is made (and owned) by the run's supervisor: a process joining a run that is
+        // over must not make it again
+        let root = crate::runs::run_root(run_id);
+        if !std::path::Path::new(&root).is_dir() {
+            return Err(BusError(format!(
+                "run {run_id}: no root path {root} (the run is over)"
+            )));
+        }
         config
             .global
             .set_root_path(&Path::new(root.as_bytes()).map_err(err("root path"))?);
@@ -114,6 +102,7 @@ impl Bus {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(err("node creation"))?;
+        crate::runs::restrict_shm_files(run_id);
         Ok(Bus { node })
     }
 
@@ -205,15 +194,6 @@ impl Bus {
     pub fn cleanup_dead_nodes(&self) -> (u64, u64) {
         let s = self.node.try_cleanup_dead_nodes();
         (s.cleanups, s.failed_cleanups)
-    }
-
-    /// Delete a finished run's root path and its shared-memory files (best effort; iceoryx2 removes what
-    /// its live nodes own, this catches what killed processes left).
-    pub fn remove_run_files(run_id: &str) {
-        let _ = std::fs::remove_dir_all(run_root(run_id));
-        for f in shm_files(run_id) {
-            let _ = std::fs::remove_file(f);
-        }
     }
 }
 

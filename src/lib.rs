@@ -8,6 +8,7 @@ pub mod ground;
 pub mod plot;
 pub mod record;
 pub mod report;
+pub mod runs;
 pub mod scenario;
 pub mod sim;
 pub mod testbed;

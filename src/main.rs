@@ -1,7 +1,10 @@
 //! `cmt`: the Constraint Monitor testbed command line (INTERFACES.md).
 //!
 //! Exit status: 0 success; 1 a run finished but violated a SPEC §8 property; 2 bad input (scenario,
-//! ground command, command line); other non-zero for internal failure.
+//! ground command, command line); 3 internal failure (an I/O error, a service that cannot be kept
+//! running); 4 `cmt run` reached its end with the properties held but degraded (gap rows, avoidance
+//! results missing: summary.json `degraded`); 128 + N a run interrupted by signal N (130 SIGINT,
+//! 143 SIGTERM, 129 SIGHUP; summary.json `interrupted`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -11,6 +14,8 @@ use cmt::scenario::Scenario;
 
 /// Exit status for bad input (INTERFACES.md).
 const EXIT_BAD_INPUT: u8 = 2;
+/// Exit status of a `cmt run` that reached its end, properties held, but degraded.
+const EXIT_DEGRADED: u8 = 4;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -136,6 +141,8 @@ enum Outcome {
     Internal(String),
     /// Bad input: the message says what and where.
     BadInput(String),
+    /// Another status, with the message for stderr (an interrupted or a degraded run).
+    Status(u8, String),
 }
 
 fn main() -> ExitCode {
@@ -226,6 +233,10 @@ fn main() -> ExitCode {
             eprintln!("{msg}");
             ExitCode::from(EXIT_BAD_INPUT)
         }
+        Outcome::Status(code, msg) => {
+            eprintln!("{msg}");
+            ExitCode::from(code)
+        }
     }
 }
 
@@ -268,6 +279,10 @@ fn sim(path: &Path, out: &Path) -> Outcome {
         Ok(s) => s,
         Err(o) => return o,
     };
+    let _taken = match cmt::runs::claim_out_dir(out) {
+        Ok(l) => l,
+        Err(e) => return Outcome::BadInput(format!("error: {e}")),
+    };
     match cmt::sim::simulate(&sc, out) {
         Ok(o) if o.properties_ok => {
             println!(
@@ -290,26 +305,58 @@ fn sim(path: &Path, out: &Path) -> Outcome {
 }
 
 fn run(path: &Path, out: &Path, opts: cmt::testbed::RunOpts) -> Outcome {
-    if !(opts.speed.is_finite() && opts.speed > 0.0 && opts.speed <= 1000.0) {
-        return Outcome::BadInput(format!("--speed {}: must be in (0, 1000]", opts.speed));
+    let (lo, hi) = cmt::testbed::SPEED_RANGE;
+    if !(opts.speed.is_finite() && opts.speed >= lo && opts.speed <= hi) {
+        return Outcome::BadInput(format!(
+            "error: --speed {}: must be in [{lo}, {hi}]",
+            ipc_types::compact(opts.speed)
+        ));
     }
     match cmt::testbed::supervise(path, out, opts) {
-        Ok(true) => {
-            println!(
-                "run finished, properties ok; run directory {}",
-                out.display()
-            );
-            Outcome::Ok
-        }
-        Ok(false) => Outcome::PropertyViolated(format!(
-            "run finished; a SPEC section 8 property was violated (see {}/summary.json)",
-            out.display()
-        )),
+        Ok(v) => verdict(&v, out),
         Err(e) if e.starts_with("bad input: ") => {
-            Outcome::BadInput(e["bad input: ".len()..].to_string())
+            Outcome::BadInput(format!("error: {}", &e["bad input: ".len()..]))
         }
-        Err(e) => Outcome::Internal(e),
+        Err(e) => Outcome::Internal(format!("error: {e}")),
     }
+}
+
+/// The final word of a `cmt run`: an interrupted run says so first (its own status), then a violated
+/// property (1), then a degraded run (4, never "properties ok" alone).
+fn verdict(v: &cmt::testbed::RunVerdict, out: &Path) -> Outcome {
+    let dir = out.display();
+    let degraded = if v.degraded.is_empty() {
+        String::new()
+    } else {
+        format!("; degraded: {}", v.degraded.join("; "))
+    };
+    if let Some((signal, at_s, cause)) = &v.interrupted {
+        let msg = format!(
+            "run interrupted at t = {at_s} s of {} s ({cause}): files complete up to there, see \
+             {dir}/summary.json `interrupted`{degraded}",
+            v.duration_s
+        );
+        return match cmt::testbed::signal_number(signal) {
+            Some(n) => Outcome::Status(128 + n as u8, msg),
+            None => Outcome::Internal(format!("error: {msg}")),
+        };
+    }
+    if !v.properties_ok {
+        return Outcome::PropertyViolated(format!(
+            "run finished; a SPEC section 8 property was violated (see {dir}/summary.json){degraded}"
+        ));
+    }
+    if !v.degraded.is_empty() {
+        return Outcome::Status(
+            EXIT_DEGRADED,
+            format!(
+                "run finished DEGRADED, properties held over what was recorded{degraded} (see \
+                 {dir}/summary.json `degraded`)"
+            ),
+        );
+    }
+    println!("run finished, properties ok; run directory {dir}");
+    Outcome::Ok
 }
 
 fn ground(dir: &Path, words: &[String]) -> Outcome {

@@ -16,12 +16,17 @@ use serde_json::{json, Map, Value};
 use std::collections::HashMap;
 use std::fmt::Write as _;
 use std::io::{BufRead, BufWriter, Seek, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// File a restartable recorder keeps its running totals in (see [`Recorder::checkpoint`]).
 pub const STATE_FILE: &str = "recorder.state.json";
 /// Lines at the end of a reopened [`LineLog`] that a re-delivery (topic history) may repeat.
 const REPLAY_WINDOW: usize = 4096;
+
+/// An I/O error with the file it concerns (`DIR/telemetry.csv: No space left on device (os error 28)`).
+pub fn io_at(path: &Path) -> impl Fn(std::io::Error) -> std::io::Error + '_ {
+    move |e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display()))
+}
 
 /// A file of lines that survives its writer being killed: every line goes out in one `write` (nothing
 /// buffered in the process), a reopened log drops an unfinished last line, and a line re-delivered
@@ -30,6 +35,7 @@ const REPLAY_WINDOW: usize = 4096;
 /// consumes it instead of being written again.
 pub struct LineLog {
     f: std::fs::File,
+    path: PathBuf,
     seen: HashMap<String, u32>,
     buf: String,
 }
@@ -38,7 +44,8 @@ impl LineLog {
     /// A new, empty file (truncating one that exists).
     pub fn create(path: &Path) -> std::io::Result<LineLog> {
         Ok(LineLog {
-            f: std::fs::File::create(path)?,
+            f: std::fs::File::create(path).map_err(io_at(path))?,
+            path: path.to_path_buf(),
             seen: HashMap::new(),
             buf: String::new(),
         })
@@ -47,6 +54,10 @@ impl LineLog {
     /// Reopen a log a killed writer left: its complete lines are returned (and remembered for
     /// de-duplication); an unfinished last line is cut off.
     pub fn reopen(path: &Path) -> std::io::Result<(LineLog, Vec<String>)> {
+        Self::reopen_lines(path).map_err(io_at(path))
+    }
+
+    fn reopen_lines(path: &Path) -> std::io::Result<(LineLog, Vec<String>)> {
         let mut f = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
@@ -75,6 +86,7 @@ impl LineLog {
         Ok((
             LineLog {
                 f,
+                path: path.to_path_buf(),
                 seen,
                 buf: String::new(),
             },
@@ -94,7 +106,9 @@ impl LineLog {
         self.buf.clear();
         self.buf.push_str(line);
         self.buf.push('\n');
-        self.f.write_all(self.buf.as_bytes())?;
+        self.f
+            .write_all(self.buf.as_bytes())
+            .map_err(io_at(&self.path))?;
         Ok(true)
     }
 }
@@ -164,6 +178,7 @@ struct ConsStats {
 pub struct Recorder {
     info: RunInfo,
     tel: BufWriter<std::fs::File>,
+    tel_path: PathBuf,
     ev: LineLog,
     stats: Vec<ConsStats>,
     rows: u64,
@@ -189,6 +204,10 @@ pub struct Recorder {
     max_rate_ratio_transient: f64,
     /// Resumed: the epoch of the telemetry last row extrapolates from (see [`Recorder::wants_last`]).
     wants_last: Option<u64>,
+    /// Avoidance results detection found missing or invalid at their apply epoch.
+    results_missing: u64,
+    /// The run was stopped before its end, at this scenario time (see [`Recorder::stop_here`]).
+    stopped_at: Option<f64>,
 }
 
 /// Keep sub-sampling between rows for hard cones closer than this to their edge, rad.
@@ -197,8 +216,9 @@ const SUBSAMPLES: usize = 10;
 
 impl Recorder {
     pub fn create(dir: &Path, info: RunInfo) -> std::io::Result<Recorder> {
-        std::fs::create_dir_all(dir)?;
-        let mut tel = BufWriter::new(std::fs::File::create(dir.join("telemetry.csv"))?);
+        std::fs::create_dir_all(dir).map_err(io_at(dir))?;
+        let tel_path = dir.join("telemetry.csv");
+        let mut tel = BufWriter::new(std::fs::File::create(&tel_path).map_err(io_at(&tel_path))?);
         let mut h = String::from("t,mode");
         for p in ["cmt", "acm"] {
             for (k, n) in [("q", 4), ("w", 3), ("a", 3)] {
@@ -216,12 +236,17 @@ impl Recorder {
             );
         }
         h.push_str(",flags,controller,rate_ratio,accel_ratio,imminent,dynamic_violation,gap");
-        writeln!(tel, "{h}")?;
+        writeln!(tel, "{h}").map_err(io_at(&tel_path))?;
         let ev = LineLog::create(&dir.join("events.jsonl"))?;
-        Ok(Recorder::new(info, tel, ev))
+        Ok(Recorder::new(info, tel, tel_path, ev))
     }
 
-    fn new(info: RunInfo, tel: BufWriter<std::fs::File>, ev: LineLog) -> Recorder {
+    fn new(
+        info: RunInfo,
+        tel: BufWriter<std::fs::File>,
+        tel_path: PathBuf,
+        ev: LineLog,
+    ) -> Recorder {
         let stats = info
             .columns
             .iter()
@@ -233,6 +258,7 @@ impl Recorder {
         Recorder {
             info,
             tel,
+            tel_path,
             ev,
             stats,
             rows: 0,
@@ -257,6 +283,8 @@ impl Recorder {
             transient_rows: 0,
             max_rate_ratio_transient: 0.0,
             wants_last: None,
+            results_missing: 0,
+            stopped_at: None,
         }
     }
 
@@ -269,8 +297,12 @@ impl Recorder {
     /// so that a recorder killed after this point can be [`resume`](Recorder::resume)d here. Events are
     /// not part of it: `events.jsonl` is written line by line and re-read on resume.
     pub fn checkpoint(&mut self, dir: &Path) -> std::io::Result<()> {
-        self.tel.flush()?;
-        let telemetry_bytes = self.tel.get_mut().stream_position()?;
+        self.tel.flush().map_err(io_at(&self.tel_path))?;
+        let telemetry_bytes = self
+            .tel
+            .get_mut()
+            .stream_position()
+            .map_err(io_at(&self.tel_path))?;
         let b = f64::to_bits;
         let st = Saved {
             version: 1,
@@ -299,8 +331,8 @@ impl Recorder {
         };
         let text = serde_json::to_string(&st).map_err(std::io::Error::other)?;
         let tmp = dir.join(format!("{STATE_FILE}.tmp"));
-        std::fs::write(&tmp, text + "\n")?;
-        std::fs::rename(&tmp, dir.join(STATE_FILE))
+        std::fs::write(&tmp, text + "\n").map_err(io_at(&tmp))?;
+        std::fs::rename(&tmp, dir.join(STATE_FILE)).map_err(io_at(&tmp))
     }
 
     /// Continue the run directory a killed recorder left: `telemetry.csv` is cut back to the last
@@ -330,8 +362,11 @@ impl Recorder {
             ));
         }
         let tel_path = dir.join("telemetry.csv");
-        let mut f = std::fs::OpenOptions::new().write(true).open(&tel_path)?;
-        if f.metadata()?.len() < st.telemetry_bytes {
+        let mut f = std::fs::OpenOptions::new()
+            .write(true)
+            .open(&tel_path)
+            .map_err(io_at(&tel_path))?;
+        if f.metadata().map_err(io_at(&tel_path))?.len() < st.telemetry_bytes {
             return Err(bad(format!(
                 "telemetry.csv is shorter than the {} bytes saved",
                 st.telemetry_bytes
@@ -339,10 +374,11 @@ impl Recorder {
         }
         let last_mode = Mode::try_from(st.last_mode)
             .map_err(|_| bad(format!("unknown mode code {}", st.last_mode)))?;
-        f.set_len(st.telemetry_bytes)?;
-        f.seek(std::io::SeekFrom::End(0))?;
+        f.set_len(st.telemetry_bytes).map_err(io_at(&tel_path))?;
+        f.seek(std::io::SeekFrom::End(0))
+            .map_err(io_at(&tel_path))?;
         let (ev, lines) = LineLog::reopen(&dir.join("events.jsonl"))?;
-        let mut r = Recorder::new(info, BufWriter::new(f), ev);
+        let mut r = Recorder::new(info, BufWriter::new(f), tel_path, ev);
         let x = f64::from_bits;
         r.rows = st.rows;
         r.gaps = st.gaps;
@@ -416,7 +452,28 @@ impl Recorder {
         }
         if kind == "deadline_miss" {
             self.deadline_misses[message.starts_with("avoidance") as usize] += 1;
+            // detection's reports of a result it did not get (avoidance's own "finished … after its
+            // deadline: discarded" is followed by one of these)
+            if ["missing", "rejected", "due in a skipped cycle"]
+                .iter()
+                .any(|w| message.starts_with(&format!("avoidance result {w}")))
+            {
+                self.results_missing += 1;
+            }
         }
+    }
+
+    /// Avoidance results detection found missing or invalid at their apply epoch (so far).
+    pub fn results_missing(&self) -> u64 {
+        self.results_missing
+    }
+
+    /// The run stops here, before its end: [`finish`](Recorder::finish) closes an avoidance still in
+    /// progress at the last row instead of the scenario's end.
+    pub fn stop_here(&mut self) -> f64 {
+        let at = self.rows as f64 * DETECT_PERIOD_S;
+        self.stopped_at = Some(at);
+        at
     }
 
     /// One event (written at once; one that is a re-delivery of a line already written is skipped).
@@ -556,7 +613,7 @@ impl Recorder {
             tel.dynamic_violation,
             gap as u8
         );
-        writeln!(self.tel, "{l}")?;
+        writeln!(self.tel, "{l}").map_err(io_at(&self.tel_path))?;
         let _ = set;
         if tel.cmd.flags & ipc_types::cmd_flags::LIMITS_TRANSIENT != 0 {
             // the ellipsoids shrank under CMT (controller switch, resize): physically unavoidable while
@@ -613,7 +670,7 @@ impl Recorder {
                 l.push(',');
             }
             l.push_str(",1");
-            return writeln!(self.tel, "{l}");
+            return writeln!(self.tel, "{l}").map_err(io_at(&self.tel_path));
         };
         let dt = (epoch as f64 - t.header.epoch as f64) * DETECT_PERIOD_S;
         {
@@ -650,9 +707,10 @@ impl Recorder {
 
     /// Finish: flush files and write summary.json. Returns whether SPEC §8 properties held.
     pub fn finish(mut self, dir: &Path) -> std::io::Result<bool> {
-        self.tel.flush()?;
+        self.tel.flush().map_err(io_at(&self.tel_path))?;
         if let Some(t0) = self.open_since {
-            self.intervals.push([t0, self.info.duration_s]);
+            self.intervals
+                .push([t0, self.stopped_at.unwrap_or(self.info.duration_s)]);
         }
         let mut cons = Map::new();
         let mut ok = true;
@@ -737,7 +795,8 @@ impl Recorder {
         }
         let text =
             serde_json::to_string_pretty(&Value::Object(m)).map_err(std::io::Error::other)?;
-        std::fs::write(dir.join("summary.json"), text + "\n")?;
+        let path = dir.join("summary.json");
+        std::fs::write(&path, text + "\n").map_err(io_at(&path))?;
         Ok(ok)
     }
 }

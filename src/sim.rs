@@ -202,7 +202,8 @@ impl Default for SimLinks {
 pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
     let mut sv = Services::build(sc)?;
     let mut rec = Recorder::create(out, run_info(sc))?;
-    std::fs::write(out.join("scenario.toml"), &sc.source)?;
+    let copy = out.join("scenario.toml");
+    std::fs::write(&copy, &sc.source).map_err(crate::record::io_at(&copy))?;
     let n = cycles(sc);
     let mut next_ground = 0usize;
     let mut unexpected = Vec::new();

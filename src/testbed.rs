@@ -17,18 +17,25 @@
 //! stops everything at the end.
 
 use crate::bus::{self, topics, Bus, BusError, TopicOpts, Wake};
-use crate::record::{LineLog, Recorder, RunInfo};
+use crate::record::{io_at, LineLog, Recorder, RunInfo};
+use crate::runs;
 use crate::scenario::Scenario;
 use crate::sim::{cycles, run_info, Services};
 use ipc_types::*;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
+use std::os::fd::RawFd;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode};
+use std::sync::atomic::{AtomicI32, AtomicUsize, Ordering};
 use std::time::Duration;
 
 /// The service processes, in start order.
 pub const SERVICES: &[&str] = &["recorder", "avoid", "plant", "detect", "ivp", "acm"];
+
+/// `--speed` bounds: from a cycle every 12.5 s to one every 125 µs (a smaller speed had made the
+/// release arithmetic produce NaN rows).
+pub const SPEED_RANGE: (f64, f64) = (0.01, 1000.0);
 
 /// Task codes of [`TimingRecord::task`].
 pub const TASKS: &[&str] = &["detect", "avoid", "acm", "ivp", "plant"];
@@ -170,13 +177,13 @@ struct Pace {
 /// sample is published before its subscribers exist).
 fn announce_ready(cfg: &RunConfig, name: &str) {
     let _ = std::fs::write(
-        Path::new(&bus::run_root(&cfg.run_id)).join(format!("ready.{name}")),
+        Path::new(&runs::run_root(&cfg.run_id)).join(format!("ready.{name}")),
         "",
     );
 }
 
 fn all_ready(cfg: &RunConfig) -> bool {
-    let root = bus::run_root(&cfg.run_id);
+    let root = runs::run_root(&cfg.run_id);
     SERVICES
         .iter()
         .all(|s| Path::new(&root).join(format!("ready.{s}")).exists())
@@ -577,24 +584,57 @@ fn source_opts() -> TopicOpts {
     }
 }
 
-/// Entry point of `cmt service NAME --run DIR` (started by the supervisor).
-pub fn service_main(name: &str, dir: &Path) -> ExitCode {
-    match service(name, dir) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("{name}: {e}");
-            ExitCode::from(3)
-        }
+/// Exit status of a service that cannot write the run directory (EX_IOERR): the supervisor does not
+/// restart it for that, and ends the run with the cause the service left in its root path.
+const EXIT_IO: i32 = 74;
+/// Where a service that exits with [`EXIT_IO`] leaves its message (the run directory may be full).
+const IO_ERROR_FILE: &str = "io_error";
+
+/// Why a service stopped before its end.
+#[derive(Debug)]
+enum ServiceError {
+    /// Writing the run directory failed (the message names the file and the OS error).
+    Io(String),
+    Other(String),
+}
+
+impl From<BusError> for ServiceError {
+    fn from(e: BusError) -> Self {
+        ServiceError::Other(e.0)
     }
 }
 
-fn service(name: &str, dir: &Path) -> Result<(), String> {
-    let cfg = RunConfig::load(dir)?;
-    let sc = Scenario::load(&cfg.scenario).map_err(|e| e.to_string())?;
+/// The recorder's file errors (they name the file, see [`io_at`]).
+fn io(e: std::io::Error) -> ServiceError {
+    ServiceError::Io(e.to_string())
+}
+
+/// Entry point of `cmt service NAME --run DIR` (started by the supervisor).
+pub fn service_main(name: &str, dir: &Path) -> ExitCode {
+    use std::io::Write;
+    let (msg, code) = match service(name, dir) {
+        Ok(()) => return ExitCode::SUCCESS,
+        Err(ServiceError::Io(m)) => {
+            // the supervisor reads the cause from the run's root path: the log may be on the full disk
+            if let Ok(cfg) = RunConfig::load(dir) {
+                let p = Path::new(&runs::run_root(&cfg.run_id)).join(IO_ERROR_FILE);
+                std::fs::write(p, &m).ok();
+            }
+            (m, EXIT_IO as u8)
+        }
+        Err(ServiceError::Other(m)) => (m, 3),
+    };
+    // stderr is the service's log, which may be what cannot be written: the exit status says enough
+    writeln!(std::io::stderr(), "{name}: {msg}").ok();
+    ExitCode::from(code)
+}
+
+fn service(name: &str, dir: &Path) -> Result<(), ServiceError> {
+    let cfg = RunConfig::load(dir).map_err(ServiceError::Other)?;
+    let sc = Scenario::load(&cfg.scenario).map_err(|e| ServiceError::Other(e.to_string()))?;
     let rt = rt_setup(name, cfg.rt);
     let _ = std::fs::write(dir.join(format!("rt_{name}.json")), rt.to_string());
-    let bus = Bus::open(&cfg.run_id, &format!("{name}-{}", std::process::id()))
-        .map_err(|e| e.to_string())?;
+    let bus = Bus::open(&cfg.run_id, &format!("{name}-{}", std::process::id()))?;
     let r = match name {
         "acm" => run_acm(&cfg, &sc, &bus),
         "ivp" => run_ivp(&cfg, &sc, &bus),
@@ -606,10 +646,10 @@ fn service(name: &str, dir: &Path) -> Result<(), String> {
         }
         "avoid" => run_avoid(&cfg, &bus),
         "plant" => run_plant(&cfg, &sc, &bus),
-        "recorder" => run_recorder(&cfg, &sc, &bus),
-        other => return Err(format!("unknown service {other:?}")),
+        "recorder" => return run_recorder(&cfg, &sc, &bus),
+        other => return Err(ServiceError::Other(format!("unknown service {other:?}"))),
     };
-    r.map_err(|e| e.to_string())
+    r.map_err(ServiceError::from)
 }
 
 /// A service whose cycles are over leaves SCHED_FIFO before its ports and node drop: the controller's
@@ -1376,7 +1416,87 @@ impl TimingTotals {
 /// topics' history).
 const RECORDER_CHECKPOINT_ROWS: u64 = 8;
 
-fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusError> {
+/// Open the recorder's files: a restarted recorder continues the files its predecessor left (from its
+/// last checkpoint), a first one creates them. Also the timing totals so far, and whether it resumed.
+fn recorder_files(
+    cfg: &RunConfig,
+    info: RunInfo,
+) -> Result<(Recorder, LineLog, TimingTotals, bool), ServiceError> {
+    let mut totals = TimingTotals::new();
+    let timing_csv = cfg.out.join("timing.csv");
+    match Recorder::resume(&cfg.out, info.clone()).map_err(io)? {
+        Some(r) => {
+            let (log, lines) = LineLog::reopen(&timing_csv).map_err(io)?;
+            for l in lines.iter().skip(1) {
+                totals.add_line(l);
+            }
+            Ok((r, log, totals, true))
+        }
+        None => {
+            let r = Recorder::create(&cfg.out, info).map_err(io)?;
+            let mut log = LineLog::create(&timing_csv).map_err(io)?;
+            log.write(TIMING_HEADER).map_err(io)?;
+            Ok((r, log, totals, false))
+        }
+    }
+}
+
+/// Why the supervisor stopped a run before its end (`<root>/stop.json`, written before it signals
+/// the services): `signal` is what stopped the run (a signal's name, or "none" when the supervisor
+/// stopped it itself), `cause` says why in words.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StopNote {
+    pub signal: String,
+    pub cause: String,
+}
+
+const STOP_NOTE: &str = "stop.json";
+
+fn write_stop_note(run_id: &str, n: &StopNote) {
+    let root = Path::new(&runs::run_root(run_id)).to_path_buf();
+    let tmp = root.join("stop.json.tmp");
+    let text = json!({"signal": n.signal, "cause": n.cause}).to_string();
+    // without the note the recorder still stops cleanly, only with a vaguer cause
+    if std::fs::write(&tmp, text).is_ok() {
+        std::fs::rename(&tmp, root.join(STOP_NOTE)).ok();
+    }
+}
+
+/// The recorder, asked to terminate before the run's end: the supervisor's note of why (it writes
+/// it just before; a moment is allowed for it), or what the recorder can tell by itself.
+fn read_stop_note(cfg: &RunConfig, parent: libc::pid_t) -> StopNote {
+    let p = Path::new(&runs::run_root(&cfg.run_id)).join(STOP_NOTE);
+    let until = now_ns() + 500_000_000;
+    loop {
+        if let Some(v) = std::fs::read_to_string(&p)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+        {
+            let s = |k: &str| v[k].as_str().unwrap_or("").to_string();
+            return StopNote {
+                signal: s("signal"),
+                cause: s("cause"),
+            };
+        }
+        // SAFETY: getppid has no failure mode.
+        let orphaned = unsafe { libc::getppid() } != parent;
+        if orphaned || now_ns() > until {
+            return StopNote {
+                signal: "SIGTERM".into(),
+                cause: if orphaned {
+                    "the supervisor (cmt run) died; its services stopped".into()
+                } else {
+                    "the recorder was sent SIGTERM".into()
+                },
+            };
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), ServiceError> {
+    // SAFETY: getppid has no failure mode.
+    let parent = unsafe { libc::getppid() };
     let tel_s = bus.subscriber::<DetectTelemetry>(topics::TELEMETRY, record_opts())?;
     let ev_s = bus.subscriber::<Event>(topics::EVENTS, record_opts())?;
     let pl_s = bus.subscriber::<PlantState>(topics::PLANT, record_opts())?;
@@ -1384,26 +1504,8 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
     let ivp_s = bus.subscriber::<VectorSet>(topics::VECTORS, vector_opts())?;
     let info: RunInfo = run_info(sc);
     let plant = info.plant;
-    let io = |e: std::io::Error| BusError(e.to_string());
-    // a restarted recorder continues the files its predecessor left (from its last checkpoint)
-    let resumed = Recorder::resume(&cfg.out, info.clone()).map_err(io)?;
-    let restarted = resumed.is_some();
-    let mut totals = TimingTotals::new();
-    let (mut rec, mut tcsv) = match resumed {
-        Some(r) => {
-            let (log, lines) = LineLog::reopen(&cfg.out.join("timing.csv")).map_err(io)?;
-            for l in lines.iter().skip(1) {
-                totals.add_line(l);
-            }
-            (r, log)
-        }
-        None => {
-            let r = Recorder::create(&cfg.out, info).map_err(io)?;
-            let mut log = LineLog::create(&cfg.out.join("timing.csv")).map_err(io)?;
-            log.write(TIMING_HEADER).map_err(io)?;
-            (r, log)
-        }
-    };
+    let (mut rec, mut tcsv, totals, restarted) = recorder_files(cfg, info)?;
+    let mut totals = totals;
     let mut next = rec.rows();
     if restarted {
         let now_k = if cfg.lockstep {
@@ -1478,19 +1580,29 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
         let now = now_ns();
         // write every row that is complete; mark a gap once the cycle is known to be lost: in real time
         // when a later cycle's telemetry has come (detection runs its cycles in order, so a stalled one
-        // that finishes late still gets its row), in lock-step after the patience
+        // that finishes late still gets its row), in lock-step after the patience. Asked to terminate
+        // (the producers have stopped), it writes what has come and no row past it.
         loop {
             if next >= cfg.cycles {
                 break;
             }
             let have_t = tel.contains_key(&next);
             let have_p = !plant || pl.contains_key(&(next + 1));
-            let late = now > hold_until
-                && if cfg.lockstep {
-                    now > last_advance + LOCKSTEP_PATIENCE_NS
-                } else {
-                    now > cfg.release_ns(next) + 4 * p
-                };
+            let late = terminate
+                || now > hold_until
+                    && if cfg.lockstep {
+                        now > last_advance + LOCKSTEP_PATIENCE_NS
+                    } else {
+                        now > cfg.release_ns(next) + 4 * p
+                    };
+            let later_came = tel.keys().next().is_some_and(|e| *e > next);
+            let lost = if terminate {
+                later_came
+            } else if cfg.lockstep {
+                late
+            } else {
+                now > hold_until && later_came
+            };
             if have_t && (have_p || late) {
                 let t = tel
                     .remove(&next)
@@ -1500,14 +1612,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
                     .map(|v| crate::sim::geos(&table, v))
                     .unwrap_or([None; MAX_CONSTRAINTS]);
                 rec.row(&t, pl.get(&(next + 1)), &g, false).map_err(io)?;
-            } else if !have_t
-                && (terminate
-                    || if cfg.lockstep {
-                        late
-                    } else {
-                        now > hold_until && tel.keys().next().is_some_and(|e| *e > next)
-                    })
-            {
+            } else if !have_t && lost {
                 rec.gap_row(next, pl.get(&(next + 1))).map_err(io)?;
             } else {
                 break;
@@ -1528,14 +1633,41 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
                 give_up = last_advance + 3 * LOCKSTEP_PATIENCE_NS;
             }
         }
-        if now > give_up || (terminate && next >= cfg.cycles) {
+        if now > give_up || terminate {
             break;
         }
     }
-    while next < cfg.cycles {
-        rec.gap_row(next, pl.get(&(next + 1))).map_err(io)?;
-        next += 1;
+    if next < cfg.cycles && terminate {
+        let note = read_stop_note(cfg, parent);
+        let at_s = rec.stop_here();
+        rec.summary_extra(
+            "interrupted",
+            json!({"at_s": at_s, "signal": note.signal, "cause": note.cause}),
+        );
+    } else {
+        while next < cfg.cycles {
+            rec.gap_row(next, pl.get(&(next + 1))).map_err(io)?;
+            next += 1;
+        }
     }
+    recorder_summary(cfg, &mut rec, totals);
+    let interrupted = next < cfg.cycles;
+    let ok = rec.finish(&cfg.out).map_err(io)?;
+    let done = cfg.out.join("recorder.done");
+    std::fs::write(
+        &done,
+        match (interrupted, ok) {
+            (true, _) => "interrupted\n",
+            (false, true) => "ok\n",
+            (false, false) => "violated\n",
+        },
+    )
+    .map_err(|e| io(io_at(&done)(e)))?;
+    Ok(())
+}
+
+/// The testbed's own sections of summary.json: timing per task, scheduling in force, the clock.
+fn recorder_summary(cfg: &RunConfig, rec: &mut Recorder, totals: TimingTotals) {
     let mut timing = serde_json::Map::new();
     let TimingTotals {
         mut samples,
@@ -1578,13 +1710,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), BusErro
         "detect_task_misses",
         json!({"detect": misses[0] + slips[0], "avoid": misses[1]}),
     );
-    let ok = rec.finish(&cfg.out).map_err(io)?;
-    std::fs::write(
-        cfg.out.join("recorder.done"),
-        if ok { "ok\n" } else { "violated\n" },
-    )
-    .map_err(io)?;
-    Ok(())
+    rec.summary_extra("avoid_results_missing", json!(rec.results_missing()));
 }
 
 /// Options of `cmt run`.
@@ -1597,19 +1723,249 @@ pub struct RunOpts {
     pub lockstep: bool,
 }
 
-fn spawn(name: &str, dir: &Path) -> std::io::Result<Child> {
+/// Start service `name` of the run writing `dir`. The service gets its own process group (a Ctrl-C
+/// at the terminal reaches the supervisor alone, which stops the services in order), SIGTERM when
+/// the supervisor dies (so no service outlives its run), and the run's locks (`held`).
+fn spawn(name: &str, dir: &Path, held: &[RawFd]) -> std::io::Result<Child> {
+    use std::os::unix::process::CommandExt;
     let exe = std::env::current_exe()?;
     let log = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(dir.join(format!("{name}.log")))?;
-    Command::new(exe)
-        .args(["service", name, "--run"])
+    let parent = std::process::id() as libc::pid_t;
+    let fds = held.to_vec();
+    let mut cmd = Command::new(exe);
+    cmd.args(["service", name, "--run"])
         .arg(dir)
         .stdin(std::process::Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)
-        .spawn()
+        .process_group(0);
+    // SAFETY: the closure runs between fork and exec and makes only async-signal-safe system calls
+    // (fcntl, prctl, getppid) on memory allocated before the fork.
+    unsafe { cmd.pre_exec(move || service_setup(parent, &fds)) };
+    cmd.spawn()
+}
+
+/// In a new service process, before exec: keep the run's locks open across exec, and stop when the
+/// supervisor dies (also if it died before this call).
+fn service_setup(parent: libc::pid_t, held: &[RawFd]) -> std::io::Result<()> {
+    for &fd in held {
+        // SAFETY: clears FD_CLOEXEC on a descriptor the supervisor owns (this process's copy only).
+        if unsafe { libc::fcntl(fd, libc::F_SETFD, 0) } != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    // SAFETY: plain prctl on this process.
+    if unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) } != 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    // SAFETY: getppid has no failure mode.
+    if unsafe { libc::getppid() } != parent {
+        return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+    }
+    Ok(())
+}
+
+/// Signal a child of ours that is still running (an exited child may have been reaped, and its pid
+/// given to another process). Whether it was signalled.
+fn signal_child(c: &mut Child, sig: libc::c_int) -> bool {
+    if !matches!(c.try_wait(), Ok(None)) {
+        return false;
+    }
+    // SAFETY: a signal to our own unreaped child.
+    unsafe { libc::kill(c.id() as libc::pid_t, sig) == 0 }
+}
+
+/// SIGTERM to every child still running, then SIGKILL to those still running after `grace`.
+fn terminate_all(kids: &mut [&mut Child], grace: Duration) {
+    for c in kids.iter_mut() {
+        signal_child(c, libc::SIGTERM);
+    }
+    let until = now_ns() + grace.as_nanos() as i64;
+    for c in kids.iter_mut() {
+        while matches!(c.try_wait(), Ok(None)) {
+            if now_ns() > until {
+                c.kill().ok();
+                c.wait().ok();
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+/// Stop the services: the producers first, so the recorder, stopped last, has everything they
+/// published and completes the files (an interrupted run's rows end where its data ends).
+fn stop_services(kids: &mut BTreeMap<String, Child>) {
+    let (mut rec, mut others): (Vec<_>, Vec<_>) = kids
+        .iter_mut()
+        .map(|(n, c)| (n.as_str() == "recorder", c))
+        .partition(|(r, _)| *r);
+    let mut others: Vec<&mut Child> = others.iter_mut().map(|(_, c)| &mut **c).collect();
+    terminate_all(&mut others, Duration::from_secs(3));
+    let mut rec: Vec<&mut Child> = rec.iter_mut().map(|(_, c)| &mut **c).collect();
+    terminate_all(&mut rec, Duration::from_secs(10));
+}
+
+/// The first stop signal `cmt run` received (0: none).
+static STOP_SIGNAL: AtomicI32 = AtomicI32::new(0);
+/// The signals that stop a run, and the handlers in place before ours (iceoryx2's), called after it.
+const STOP_SIGNALS: [libc::c_int; 3] = [libc::SIGINT, libc::SIGTERM, libc::SIGHUP];
+static PREVIOUS_HANDLERS: [AtomicUsize; 3] = [const { AtomicUsize::new(0) }; 3];
+
+extern "C" fn on_stop_signal(sig: libc::c_int) {
+    // async-signal-safe: atomics and the previous handler only
+    STOP_SIGNAL
+        .compare_exchange(0, sig, Ordering::Relaxed, Ordering::Relaxed)
+        .ok();
+    if let Some(i) = STOP_SIGNALS.iter().position(|s| *s == sig) {
+        let prev = PREVIOUS_HANDLERS[i].load(Ordering::Relaxed);
+        if prev != libc::SIG_DFL && prev != libc::SIG_IGN {
+            // SAFETY: `prev` was installed without SA_SIGINFO (checked when it was saved), so it is a
+            // handler taking the signal number.
+            let f: extern "C" fn(libc::c_int) = unsafe { std::mem::transmute(prev) };
+            f(sig);
+        }
+    }
+}
+
+/// Note SIGINT, SIGTERM and SIGHUP to the supervisor (see [`signal_stop_note`]), keeping iceoryx2's
+/// handling of the first two (made first here, so it cannot replace ours later).
+fn catch_stop_signals(bus: &Bus) {
+    // iceoryx2 installs its signal handlers on first use
+    bus.node().wait(Duration::ZERO).ok();
+    for (i, sig) in STOP_SIGNALS.iter().enumerate() {
+        // SAFETY: sigaction with a zeroed struct, our handler and an empty mask; `old` is ours.
+        unsafe {
+            let mut new: libc::sigaction = std::mem::zeroed();
+            new.sa_sigaction = on_stop_signal as extern "C" fn(libc::c_int) as usize;
+            libc::sigemptyset(&mut new.sa_mask);
+            let mut old: libc::sigaction = std::mem::zeroed();
+            if libc::sigaction(*sig, &new, &mut old) == 0 && old.sa_flags & libc::SA_SIGINFO == 0 {
+                PREVIOUS_HANDLERS[i].store(old.sa_sigaction, Ordering::Relaxed);
+            }
+        }
+    }
+}
+
+fn signal_name(sig: libc::c_int) -> String {
+    match sig {
+        libc::SIGINT => "SIGINT".into(),
+        libc::SIGTERM => "SIGTERM".into(),
+        libc::SIGHUP => "SIGHUP".into(),
+        n => format!("signal {n}"),
+    }
+}
+
+/// The signal number of a [`StopNote::signal`] name, if it is one.
+pub fn signal_number(name: &str) -> Option<i32> {
+    STOP_SIGNALS
+        .iter()
+        .copied()
+        .find(|s| signal_name(*s) == name)
+}
+
+/// A stop signal received by `cmt run`, as the note to its services.
+fn signal_stop_note() -> Option<StopNote> {
+    match STOP_SIGNAL.load(Ordering::Relaxed) {
+        0 => None,
+        sig => Some(StopNote {
+            signal: signal_name(sig),
+            cause: format!("{} to cmt run", signal_name(sig)),
+        }),
+    }
+}
+
+/// Deaths within this much wall time that make a service one that cannot be kept running.
+const RESTART_WINDOW_NS: i64 = 10_000_000_000;
+const MAX_RESTARTS_IN_WINDOW: usize = 5;
+
+/// Service `name` died (`status`) at `now`: why it must not be restarted, if so — it could not write
+/// the run directory (a restart would fail the same way), or it keeps dying.
+fn cannot_restart(
+    cfg: &RunConfig,
+    name: &str,
+    status: std::process::ExitStatus,
+    deaths: &mut Vec<i64>,
+    now: i64,
+) -> Option<String> {
+    if status.code() == Some(EXIT_IO) {
+        let p = Path::new(&runs::run_root(&cfg.run_id)).join(IO_ERROR_FILE);
+        let why = std::fs::read_to_string(p)
+            .unwrap_or_else(|_| format!("cannot write {}", cfg.out.display()));
+        return Some(format!("{name}: {why}"));
+    }
+    deaths.retain(|t| now - t < RESTART_WINDOW_NS);
+    deaths.push(now);
+    (deaths.len() > MAX_RESTARTS_IN_WINDOW).then(|| {
+        format!(
+            "{name} died {} times within {} s (last: {status}); not restarted again (see {})",
+            deaths.len(),
+            RESTART_WINDOW_NS / 1_000_000_000,
+            cfg.out.join(format!("{name}.log")).display()
+        )
+    })
+}
+
+/// How a `cmt run` ended (from its summary.json, which [`finalize_summary`] completed).
+#[derive(Debug, Clone)]
+pub struct RunVerdict {
+    pub properties_ok: bool,
+    /// The run stopped before its end: `(signal, at_s, cause)` of summary.json `interrupted`.
+    pub interrupted: Option<(String, f64, String)>,
+    /// What the run did not deliver (summary.json `degraded.reasons`); empty when nothing.
+    pub degraded: Vec<String>,
+    pub duration_s: f64,
+}
+
+/// Complete the recorder's summary.json with what the supervisor knows — `restarts` (per service) —
+/// and `degraded` when the run did not deliver all its data: gap rows, avoidance results missing,
+/// events dropped. Replaced atomically. Returns the verdict.
+fn finalize_summary(out: &Path, restarts: &BTreeMap<String, u32>) -> Result<RunVerdict, String> {
+    let path = out.join("summary.json");
+    let text = std::fs::read_to_string(&path).map_err(|e| io_at(&path)(e).to_string())?;
+    let mut s: Value =
+        serde_json::from_str(&text).map_err(|e| format!("{}: {e}", path.display()))?;
+    let n = |v: &Value| v.as_u64().unwrap_or(0);
+    let (rows, gaps) = (n(&s["cycles"]["rows"]), n(&s["cycles"]["gaps"]));
+    let missing = n(&s["avoid_results_missing"]);
+    let dropped = n(&s["events"]["dropped"]);
+    let mut reasons = Vec::new();
+    if gaps > 0 {
+        reasons.push(format!(
+            "{gaps} of {rows} rows are gap rows (cycles without detection's telemetry)"
+        ));
+    }
+    if missing > 0 {
+        reasons.push(format!(
+            "{missing} avoidance results missing or rejected at their apply epoch (detection's \
+             fallback flew instead)"
+        ));
+    }
+    if dropped > 0 {
+        reasons.push(format!("{dropped} events dropped"));
+    }
+    s["restarts"] = json!(restarts);
+    if !reasons.is_empty() {
+        s["degraded"] = json!({"gap_rows": gaps, "avoid_results_missing": missing,
+                               "events_dropped": dropped, "reasons": reasons});
+    }
+    let tmp = out.join("summary.json.tmp");
+    let text = serde_json::to_string_pretty(&s).map_err(|e| e.to_string())? + "\n";
+    std::fs::write(&tmp, text).map_err(|e| io_at(&tmp)(e).to_string())?;
+    std::fs::rename(&tmp, &path).map_err(|e| io_at(&path)(e).to_string())?;
+    let i = &s["interrupted"];
+    Ok(RunVerdict {
+        properties_ok: s["properties_ok"].as_bool().unwrap_or(false),
+        interrupted: i.is_object().then(|| {
+            let st = |k: &str| i[k].as_str().unwrap_or("").to_string();
+            (st("signal"), i["at_s"].as_f64().unwrap_or(0.0), st("cause"))
+        }),
+        degraded: reasons,
+        duration_s: s["duration_s"].as_f64().unwrap_or(0.0),
+    })
 }
 
 fn write_processes(dir: &Path, kids: &BTreeMap<String, Child>) {
@@ -1637,26 +1993,23 @@ fn is_stopped(pid: u32) -> bool {
 }
 
 /// The supervisor: `cmt run SCENARIO --out DIR`. Returns the process exit code (0, 1, 2, 3).
-pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, String> {
+pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<RunVerdict, String> {
     let sc = Scenario::load(scenario).map_err(|e| format!("bad input: {e}"))?;
     Services::build(&sc).map_err(|e| format!("bad input: {e}"))?;
-    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
-    for f in [
-        "recorder.done",
-        crate::record::STATE_FILE,
-        "summary.json",
-        "telemetry.csv",
-        "events.jsonl",
-        "timing.csv",
-    ] {
-        let _ = std::fs::remove_file(out.join(f));
-    }
-    let out = std::fs::canonicalize(out).map_err(|e| e.to_string())?;
+    // every file and directory the run makes is its user's alone (iceoryx2's own modes: runs.rs)
+    // SAFETY: umask only changes this process's file creation mask (inherited by the services).
+    unsafe { libc::umask(0o077) };
+    let out_lock = runs::claim_out_dir(out).map_err(|e| format!("bad input: {e}"))?;
+    let out = std::fs::canonicalize(out).map_err(|e| format!("{}: {e}", out.display()))?;
     let scenario = std::fs::canonicalize(scenario).map_err(|e| e.to_string())?;
-    std::fs::write(out.join("scenario.toml"), &sc.source).map_err(|e| e.to_string())?;
-    let run_id = format!("{:x}{:x}", std::process::id(), now_ns() & 0xffff_ffff);
-    // leftovers of crashed earlier runs (their root paths) are removed when no process holds them
-    cleanup_stale_runs();
+    let sc_copy = out.join("scenario.toml");
+    std::fs::write(&sc_copy, &sc.source).map_err(|e| io_at(&sc_copy)(e).to_string())?;
+    let lease = runs::RunLease::create().map_err(|e| format!("the run's root path: {e}"))?;
+    let run_id = lease.id().to_string();
+    // what no process holds any more: the root paths and shared memory of runs that are over
+    runs::cleanup_stale_runs();
+    // the services inherit the run's locks: the run is live, and its directory taken, while any lives
+    let held = [lease.fd(), out_lock.fd()];
     let cfg = RunConfig {
         run_id: run_id.clone(),
         scenario,
@@ -1667,8 +2020,11 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         rt: opts.rt,
         lockstep: opts.lockstep,
     };
-    std::fs::write(out.join("run.json"), cfg.to_json().to_string()).map_err(|e| e.to_string())?;
+    let run_json = out.join("run.json");
+    std::fs::write(&run_json, cfg.to_json().to_string())
+        .map_err(|e| io_at(&run_json)(e).to_string())?;
     let bus = Bus::open(&run_id, "supervisor").map_err(|e| e.to_string())?;
+    catch_stop_signals(&bus);
     let gnd_p = bus
         .publisher::<GroundCommand>(
             topics::GROUND,
@@ -1728,9 +2084,12 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
     let mut loads: Vec<std::thread::JoinHandle<()>> = Vec::new();
     let mut kids: BTreeMap<String, Child> = BTreeMap::new();
     for s in SERVICES {
-        let c = spawn(s, &out).map_err(|e| format!("cannot start {s}: {e}"))?;
+        let c = spawn(s, &out, &held).map_err(|e| format!("cannot start {s}: {e}"))?;
         kids.insert(s.to_string(), c);
     }
+    let mut restarts: BTreeMap<String, u32> = BTreeMap::new();
+    let mut deaths: BTreeMap<String, Vec<i64>> = BTreeMap::new();
+    let mut stop: Option<StopNote> = None;
     write_processes(&out, &kids);
     // scenario-timed ground commands: each goes out two cycles before the epoch it executes at
     let mut sched: Vec<(u64, GroundCommand)> = sc
@@ -1757,6 +2116,10 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
     let mut stopped: BTreeMap<String, bool> = BTreeMap::new();
     loop {
         let now = now_ns();
+        if let Some(n) = signal_stop_note() {
+            stop = Some(n);
+            break;
+        }
         prog_s.clear_wakeups();
         while let Ok(Some(p)) = prog_s.recv() {
             rows = rows.max(p.rows);
@@ -1824,19 +2187,17 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
                 &format!("fault injected: {}", f.describe()),
             ));
             use crate::faults::Kind;
-            let pid = |n: &str| kids.get(n).map(|c| c.id());
             match f.kind {
                 Kind::Kill => {
-                    if let Some(p) = pid(&f.target) {
-                        // SAFETY: signal to our own child.
-                        unsafe { libc::kill(p as i32, libc::SIGKILL) };
+                    if let Some(c) = kids.get_mut(&f.target) {
+                        signal_child(c, libc::SIGKILL);
                     }
                 }
                 Kind::Stop => {
-                    if let Some(p) = pid(&f.target) {
-                        // SAFETY: signal to our own child.
-                        unsafe { libc::kill(p as i32, libc::SIGSTOP) };
-                        conts.push((now + (f.value * 1e9) as i64, p, f.target.clone()));
+                    if let Some(c) = kids.get_mut(&f.target) {
+                        if signal_child(c, libc::SIGSTOP) {
+                            conts.push((now + (f.value * 1e9) as i64, c.id(), f.target.clone()));
+                        }
                     }
                 }
                 Kind::Load => loads.extend(cpu_load(f.value, f.count)),
@@ -1855,10 +2216,12 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
             });
             bound_sent_at = now;
         }
-        conts.retain(|(at, p, _)| {
+        conts.retain(|(at, p, name)| {
             if now >= *at {
-                // SAFETY: signal to our own child.
-                unsafe { libc::kill(*p as i32, libc::SIGCONT) };
+                // the same process only: a restarted one is not stopped
+                if let Some(c) = kids.get_mut(name).filter(|c| c.id() == *p) {
+                    signal_child(c, libc::SIGCONT);
+                }
                 false
             } else {
                 true
@@ -1875,6 +2238,19 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
                 if finished || !opts.restart {
                     continue;
                 }
+                if let Some(cause) = cannot_restart(
+                    &cfg,
+                    name,
+                    status,
+                    deaths.entry(name.clone()).or_default(),
+                    now,
+                ) {
+                    stop = Some(StopNote {
+                        signal: "none".into(),
+                        cause,
+                    });
+                    break;
+                }
                 let _ = ev_p.send(Event::new(
                     epoch_now,
                     Severity::WarningHi,
@@ -1885,9 +2261,10 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
                     ),
                 ));
                 bus.cleanup_dead_nodes();
-                if let Ok(c) = spawn(name, &out) {
+                if let Ok(c) = spawn(name, &out, &held) {
                     *child = c;
                     changed = true;
+                    *restarts.entry(name.clone()).or_default() += 1;
                 }
             } else {
                 let st = is_stopped(child.id());
@@ -1910,6 +2287,9 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
                 }
             }
         }
+        if stop.is_some() {
+            break;
+        }
         if changed {
             write_processes(&out, &kids);
         }
@@ -1925,8 +2305,17 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
             }
             last_cleanup = now;
         }
-        let rec_done = out.join("recorder.done").exists();
-        if ((now >= end || cfg.lockstep) && rec_done) || now >= hard_end {
+        let rec_done = std::fs::read_to_string(out.join("recorder.done")).ok();
+        // a recorder that was stopped on its own (SIGTERM to it) has ended the run
+        let rec_stopped = rec_done.as_deref() == Some("interrupted\n");
+        if ((now >= end || cfg.lockstep) && rec_done.is_some()) || rec_stopped {
+            break;
+        }
+        if now >= hard_end {
+            stop = Some(StopNote {
+                signal: "none".into(),
+                cause: "the recorder had not finished well past the run's end".into(),
+            });
             break;
         }
         if cfg.lockstep {
@@ -1940,69 +2329,124 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
             break;
         }
     }
-    for (_, p, _) in &conts {
-        // SAFETY: signal to our own child.
-        unsafe { libc::kill(*p as i32, libc::SIGCONT) };
+    // a signal that ended one of the waits above
+    let stop = stop.or_else(signal_stop_note);
+    if let Some(n) = &stop {
+        write_stop_note(&run_id, n);
     }
-    for (_, c) in kids.iter_mut() {
-        // SAFETY: kill on our own child's pid.
-        unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+    for (_, p, name) in &conts {
+        if let Some(c) = kids.get_mut(name).filter(|c| c.id() == *p) {
+            signal_child(c, libc::SIGCONT);
+        }
     }
+    stop_services(&mut kids);
     for l in loads {
         let _ = l.join();
-    }
-    let t_kill = now_ns() + 3_000_000_000;
-    for (_, c) in kids.iter_mut() {
-        loop {
-            if c.try_wait().ok().flatten().is_some() {
-                break;
-            }
-            if now_ns() > t_kill {
-                let _ = c.kill();
-                let _ = c.wait();
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
     }
     drop(gnd_p);
     drop(ev_p);
     drop(bus);
-    Bus::remove_run_files(&run_id);
+    runs::remove_run_files(&run_id);
+    drop(lease);
     let done = std::fs::read_to_string(out.join("recorder.done")).unwrap_or_default();
     if done.is_empty() {
-        return Err("the recorder did not finish the run directory".into());
+        return Err(match stop {
+            Some(n) if n.signal == "none" => format!("{}; the run was stopped", n.cause),
+            _ => format!(
+                "the recorder did not finish the run directory (see {})",
+                out.join("recorder.log").display()
+            ),
+        });
     }
-    Ok(done.trim() == "ok")
+    finalize_summary(&out, &restarts)
 }
 
-/// Remove root paths of earlier runs whose supervisor is gone.
-pub fn cleanup_stale_runs() {
-    // run ids start with the supervisor pid in hex, followed by 8 hex digits of the clock
-    let dead = |id: &str| {
-        id.len() > 8
-            && u32::from_str_radix(&id[..id.len() - 8], 16)
-                .is_ok_and(|pid| !Path::new(&format!("/proc/{pid}")).exists())
-    };
-    if let Ok(rd) = std::fs::read_dir("/tmp/cmt-iox2") {
-        for e in rd.flatten() {
-            let name = e.file_name().to_string_lossy().to_string();
-            if dead(&name) {
-                let _ = std::fs::remove_dir_all(e.path());
-            }
-        }
+/// The run writing `dir`, if it is live: `cmt ground` and `cmt fault` act on nothing else.
+fn live_run(dir: &Path) -> Result<RunConfig, String> {
+    let cfg = RunConfig::load(dir).map_err(|e| format!("bad input: {e}"))?;
+    if !runs::is_live(&cfg.run_id) {
+        return Err(format!(
+            "bad input: {}: the run there is not live (it has ended); ground commands and faults act \
+             on a live run only",
+            dir.display()
+        ));
     }
-    // shared memory left by killed processes of those runs: /dev/shm/cmt_<run id>_…
-    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
-        for e in rd.flatten() {
-            let name = e.file_name().to_string_lossy().to_string();
-            let id = name
-                .strip_prefix("cmt_")
-                .and_then(|r| r.split('_').next())
-                .unwrap_or("");
-            if dead(id) {
-                let _ = std::fs::remove_file(e.path());
-            }
+    Ok(cfg)
+}
+
+/// A service process of a live run, found by its pid in processes.json and checked to be that service
+/// of that run (its command line), held through a pidfd: a pid reused by another process since is
+/// never signalled.
+struct OwnService {
+    pid: i32,
+    name: String,
+    pidfd: Option<std::os::fd::OwnedFd>,
+}
+
+impl OwnService {
+    fn find(dir: &Path, cfg: &RunConfig, name: &str) -> Result<OwnService, String> {
+        use std::os::fd::FromRawFd;
+        let p = dir.join("processes.json");
+        let t =
+            std::fs::read_to_string(&p).map_err(|e| format!("bad input: {}: {e}", p.display()))?;
+        let v: Value =
+            serde_json::from_str(&t).map_err(|e| format!("bad input: {}: {e}", p.display()))?;
+        let pid = v[name]
+            .as_u64()
+            .and_then(|p| i32::try_from(p).ok())
+            .ok_or_else(|| format!("bad input: no process {name} in {}", p.display()))?;
+        // SAFETY: pidfd_open(pid, 0) returns a new descriptor or -1.
+        let fd = unsafe { libc::syscall(libc::SYS_pidfd_open, pid, 0) };
+        // SAFETY: a descriptor pidfd_open just gave us, owned from here on.
+        let pidfd = (fd >= 0).then(|| unsafe { std::os::fd::OwnedFd::from_raw_fd(fd as i32) });
+        let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+        let args: Vec<String> = cmdline
+            .split(|b| *b == 0)
+            .skip(1)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        let want = ["service", name, "--run", &cfg.out.to_string_lossy(), ""];
+        if args != want {
+            return Err(format!(
+                "bad input: pid {pid} (`{name}` in {}) is not a process of this run",
+                p.display()
+            ));
+        }
+        let s = OwnService {
+            pid,
+            name: name.to_string(),
+            pidfd,
+        };
+        // the command line read above is this process's if it is still the one the pidfd holds
+        s.signal(0)?;
+        Ok(s)
+    }
+
+    fn signal(&self, sig: libc::c_int) -> Result<(), String> {
+        let r = match &self.pidfd {
+            // SAFETY: pidfd_send_signal on a pidfd we own, no siginfo.
+            Some(fd) => unsafe {
+                libc::syscall(
+                    libc::SYS_pidfd_send_signal,
+                    std::os::fd::AsRawFd::as_raw_fd(fd),
+                    sig,
+                    std::ptr::null::<libc::siginfo_t>(),
+                    0,
+                ) as i32
+            },
+            // no pidfds (a kernel before 5.3): the pid, checked a moment ago
+            // SAFETY: plain kill.
+            None => unsafe { libc::kill(self.pid, sig) },
+        };
+        if r == 0 {
+            Ok(())
+        } else {
+            Err(format!(
+                "bad input: {} (pid {}) is not running any more: {}",
+                self.name,
+                self.pid,
+                std::io::Error::last_os_error()
+            ))
         }
     }
 }
@@ -2011,7 +2455,7 @@ pub fn cleanup_stale_runs() {
 pub fn ground(dir: &Path, words: &[String]) -> Result<(bool, String), String> {
     let refs: Vec<&str> = words.iter().map(String::as_str).collect();
     let mut cmd = crate::ground::parse_ground(&refs).map_err(|e| format!("bad input: {e}"))?;
-    let cfg = RunConfig::load(dir).map_err(|e| format!("bad input: {e}"))?;
+    let cfg = live_run(dir)?;
     let bus = Bus::open(&cfg.run_id, &format!("ground-{}", std::process::id()))
         .map_err(|e| e.to_string())?;
     let rep = bus
@@ -2099,22 +2543,18 @@ pub fn fault(dir: &Path, words: &[String]) -> Result<String, String> {
     use crate::faults::Kind;
     let refs: Vec<&str> = words.iter().map(String::as_str).collect();
     let f = crate::faults::parse_fault(&refs).map_err(|e| format!("bad input: {e}"))?;
-    let cfg = RunConfig::load(dir).map_err(|e| format!("bad input: {e}"))?;
+    let cfg = live_run(dir)?;
+    let target = if matches!(f.kind, Kind::Kill | Kind::Stop) {
+        Some(OwnService::find(dir, &cfg, &f.target)?)
+    } else {
+        None
+    };
     let bus = Bus::open(&cfg.run_id, &format!("fault-{}", std::process::id()))
         .map_err(|e| e.to_string())?;
     let ev_p = bus
         .publisher::<Event>(topics::EVENTS, record_opts())
         .map_err(|e| e.to_string())?;
     let k = live_epoch(&cfg, &bus);
-    let pid = || -> Result<i32, String> {
-        let t = std::fs::read_to_string(dir.join("processes.json"))
-            .map_err(|e| format!("bad input: processes.json: {e}"))?;
-        let v: Value = serde_json::from_str(&t).map_err(|e| format!("processes.json: {e}"))?;
-        v[f.target.as_str()]
-            .as_u64()
-            .map(|p| p as i32)
-            .ok_or_else(|| format!("bad input: no process {} in processes.json", f.target))
-    };
     std::thread::sleep(Duration::from_millis(50));
     let _ = ev_p.send(Event::new(
         k,
@@ -2122,19 +2562,14 @@ pub fn fault(dir: &Path, words: &[String]) -> Result<String, String> {
         EventKind::Fault,
         &format!("fault injected from outside: {}", f.describe()),
     ));
-    match f.kind {
-        Kind::Kill => {
-            // SAFETY: plain signal to a pid of this run.
-            unsafe { libc::kill(pid()?, libc::SIGKILL) };
-        }
-        Kind::Stop => {
-            let p = pid()?;
-            // SAFETY: plain signals to a pid of this run.
-            unsafe { libc::kill(p, libc::SIGSTOP) };
+    match (f.kind, &target) {
+        (Kind::Kill, Some(t)) => t.signal(libc::SIGKILL)?,
+        (Kind::Stop, Some(t)) => {
+            t.signal(libc::SIGSTOP)?;
             std::thread::sleep(Duration::from_secs_f64(f.value));
-            unsafe { libc::kill(p, libc::SIGCONT) };
+            t.signal(libc::SIGCONT)?;
         }
-        Kind::Load => {
+        (Kind::Load, _) => {
             for h in cpu_load(f.value, f.count) {
                 let _ = h.join();
             }

@@ -73,6 +73,13 @@ fn command_columns(dir: &Path) -> Vec<Vec<String>> {
         .collect()
 }
 
+/// A run that reached its end exits 0, or 4 exactly when it was degraded (summary.json `degraded`:
+/// gap rows, avoidance results missing), which a loaded machine or an injected fault can make it.
+fn assert_reached_its_end(st: std::process::ExitStatus, dir: &Path, what: &str) {
+    let degraded = summary(dir).get("degraded").is_some();
+    assert_eq!(st.code(), Some(if degraded { 4 } else { 0 }), "{what}");
+}
+
 fn misses(s: &Value) -> u64 {
     s["deadline_misses"]["detect"].as_u64().unwrap()
         + s["deadline_misses"]["avoid"].as_u64().unwrap()
@@ -184,7 +191,7 @@ fn run_at_speed_20_equals_sim_or_accounts_for_its_misses() {
         let (_, s_dir, r_dir) = sim_and_run_dirs(sc, "eq");
         sim(sc, &s_dir);
         let st = start_run(sc, &r_dir, "20").wait().unwrap();
-        assert_eq!(st.code(), Some(0), "{sc}: cmt run failed");
+        assert_reached_its_end(st, &r_dir, &format!("{sc}: cmt run failed"));
         let s = summary(&r_dir);
         let cycles = summary(&s_dir)["cycles"]["rows"].clone();
         assert_eq!(s["cycles"]["rows"], cycles, "{sc}: a row for every cycle");
@@ -272,13 +279,14 @@ fn parallel_runs_do_not_collide() {
     sim(sc, &s_dir);
     let dirs: Vec<PathBuf> = (0..2).map(|i| tmp(&format!("par-run-{i}"))).collect();
     let mut kids: Vec<Child> = dirs.iter().map(|d| start_run(sc, d, "10")).collect();
-    for k in kids.iter_mut() {
-        assert_eq!(k.wait().unwrap().code(), Some(0));
+    for (k, d) in kids.iter_mut().zip(&dirs) {
+        assert_reached_its_end(k.wait().unwrap(), d, "parallel run");
     }
     let want = command_columns(&s_dir);
     for d in &dirs {
         let s = summary(d);
-        if misses(&s) == 0 {
+        // a late input is substituted (extrapolated), which changes the commands from then on
+        if misses(&s) == 0 && s["inputs_late"] == 0 {
             assert_eq!(
                 command_columns(d),
                 want,
@@ -371,7 +379,7 @@ fn live_run_faults_and_ground_commands() {
         std::thread::sleep(Duration::from_millis(50));
     }
     let st = run.wait().unwrap();
-    assert_eq!(st.code(), Some(0), "run failed after the faults");
+    assert_reached_its_end(st, &dir, "run failed after the faults");
     let ev = std::fs::read_to_string(dir.join("events.jsonl")).unwrap();
     assert!(
         ev.contains("plant") && ev.contains("stopped") && ev.contains("continued"),

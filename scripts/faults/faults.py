@@ -145,13 +145,16 @@ def run_case(name, speed, binary, keep=None):
     wall = time.time() - t_start
     rc = proc.returncode
     truth = exp.get('truth', True)
-    if rc != 0 and not (rc == 1 and not truth):
-        problems.append(f'cmt run exit {rc}: {so.strip()} {se.strip()[-300:]}')
     summary = {}
     try:
         summary = json.load(open(os.path.join(out, 'summary.json')))
     except Exception as e:
         problems.append(f'no summary.json: {e}')
+    # a run that reached its end: 0, or 4 exactly when summary.json says it was degraded (most
+    # faults degrade it: gap rows, avoidance results missing); 1 only where a property may break
+    ok_rc = 4 if 'degraded' in summary else 0
+    if rc != ok_rc and not (rc == 1 and not truth):
+        problems.append(f'cmt run exit {rc} (expected {ok_rc}): {so.strip()} {se.strip()[-300:]}')
     events = []
     try:
         events = [json.loads(l) for l in open(os.path.join(out, 'events.jsonl')) if l.strip()]
