@@ -86,8 +86,7 @@ type DynResult<T> = Result<T, Box<dyn Error>>;
 // ---------------------------------------------------------------------------------------------------
 // reading a run directory
 
-/// A CSV file as columns: numbers (NaN where empty or not a number) and, for the columns asked for,
-/// the text.
+/// A CSV file as columns: numbers (NaN where a cell is empty) and, for the text columns, the text.
 #[derive(Debug, Clone, Default)]
 pub struct Csv {
     pub header: Vec<String>,
@@ -97,47 +96,90 @@ pub struct Csv {
     pub rows: usize,
 }
 
+/// The magnitude no number of a run's files comes near (angles, rates, ratios, seconds, flags).
+const MAX_CELL: f64 = 1e12;
+
+/// What a column of a run file holds.
+pub struct ColumnRule<'a> {
+    pub name: &'a str,
+    /// The values a text column may take (an empty cell is allowed); `None`: a number column.
+    pub text: Option<&'a [&'a str]>,
+    pub required: bool,
+}
+
 impl Csv {
-    pub fn parse(src: &str, text_cols: &[&str]) -> Csv {
-        let mut lines = src.lines();
+    /// Read a run file strictly: the header names every `required` column once; every row has as many
+    /// cells as the header; a number cell is empty or a finite number of sane size, a text cell one
+    /// of its values. An error names the file, the line and the column.
+    pub fn parse(src: &str, file: &str, rules: &[ColumnRule]) -> Result<Csv, String> {
+        let mut lines = src.lines().enumerate();
         let header: Vec<String> = lines
             .next()
-            .unwrap_or("")
-            .split(',')
-            .map(|s| s.trim().to_string())
-            .collect();
-        let idx: HashMap<String, usize> = header
-            .iter()
-            .enumerate()
-            .map(|(i, h)| (h.clone(), i))
-            .collect();
-        let mut num = vec![Vec::new(); header.len()];
-        let mut text: HashMap<usize, Vec<String>> = text_cols
-            .iter()
-            .filter_map(|c| idx.get(*c).map(|&i| (i, Vec::new())))
-            .collect();
-        let mut rows = 0;
-        for line in lines {
-            if line.trim().is_empty() {
-                continue;
-            }
-            rows += 1;
-            let mut cells = line.split(',');
-            for (i, col) in num.iter_mut().enumerate() {
-                let cell = cells.next().unwrap_or("").trim();
-                col.push(cell.parse::<f64>().unwrap_or(f64::NAN));
-                if let Some(t) = text.get_mut(&i) {
-                    t.push(cell.to_string());
-                }
+            .map(|(_, l)| l.split(',').map(|s| s.trim().to_string()).collect())
+            .unwrap_or_default();
+        let mut idx: HashMap<String, usize> = HashMap::new();
+        for (i, h) in header.iter().enumerate() {
+            if idx.insert(h.clone(), i).is_some() {
+                return Err(format!("{file}:1: column `{h}` appears twice"));
             }
         }
-        Csv {
+        if let Some(r) = rules
+            .iter()
+            .find(|r| r.required && !idx.contains_key(r.name))
+        {
+            return Err(format!("{file}:1: no column `{}`", r.name));
+        }
+        let allowed: Vec<Option<&[&str]>> = header
+            .iter()
+            .map(|h| rules.iter().find(|r| r.name == h).and_then(|r| r.text))
+            .collect();
+        let mut num = vec![Vec::new(); header.len()];
+        let mut text: HashMap<usize, Vec<String>> = (0..header.len())
+            .filter(|i| allowed[*i].is_some())
+            .map(|i| (i, Vec::new()))
+            .collect();
+        let mut rows = 0;
+        for (n, line) in lines {
+            let at = |i: usize| format!("{file}:{}: column `{}`", n + 1, header[i]);
+            let cells: Vec<&str> = line.split(',').map(str::trim).collect();
+            if cells.len() != header.len() {
+                return Err(format!(
+                    "{file}:{}: {} cells, the header has {}",
+                    n + 1,
+                    cells.len(),
+                    header.len()
+                ));
+            }
+            for (i, cell) in cells.iter().enumerate() {
+                if let Some(values) = allowed[i] {
+                    if !cell.is_empty() && !values.contains(cell) {
+                        return Err(format!(
+                            "{}: `{}` is not one of {}",
+                            at(i),
+                            printable(cell),
+                            values.join(", ")
+                        ));
+                    }
+                    text.entry(i).or_default().push(cell.to_string());
+                }
+                let x = match cell.parse::<f64>() {
+                    _ if cell.is_empty() || allowed[i].is_some() => f64::NAN,
+                    Ok(x) if x.is_finite() && x.abs() <= MAX_CELL => x,
+                    _ => {
+                        return Err(format!("{}: `{}` is not a number", at(i), printable(cell)));
+                    }
+                };
+                num[i].push(x);
+            }
+            rows += 1;
+        }
+        Ok(Csv {
             header,
             idx,
             num,
             text,
             rows,
-        }
+        })
     }
 
     pub fn has(&self, name: &str) -> bool {
@@ -219,33 +261,138 @@ pub struct Run {
     /// Why scenario.toml could not be used, if so.
     pub scenario_note: Option<String>,
     pub summary: Option<Value>,
+    /// events.jsonl, each a JSON object with `t`, `severity`, `kind`.
+    pub events: Vec<Value>,
     pub cons: Vec<ConsInfo>,
     pub timing: Option<Csv>,
     cmt_q: Vec<Option<[f64; 4]>>,
     acm_q: Vec<Option<[f64; 4]>>,
 }
 
+/// A run file's text: `None` when it does not exist, an error when it cannot be read or is not a
+/// regular file.
+fn read_run_file(path: &Path) -> Result<Option<String>, PlotError> {
+    let bad = |why: String| PlotError::Input(format!("{}: {why}", path.display()));
+    match std::fs::metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(bad(format!("cannot read: {e}"))),
+        Ok(m) if !m.is_file() => return Err(bad("not a regular file".into())),
+        Ok(_) => {}
+    }
+    std::fs::read_to_string(path)
+        .map(Some)
+        .map_err(|e| bad(format!("cannot read: {e}")))
+}
+
+/// Text shown in a message: control characters escaped, at most 40 characters.
+fn printable(s: &str) -> String {
+    let e: String = s.chars().flat_map(char::escape_debug).collect();
+    match e.char_indices().nth(40) {
+        Some((i, _)) => format!("{}…", &e[..i]),
+        None => e,
+    }
+}
+
+/// The columns of telemetry.csv that INTERFACES.md requires, and the text ones.
+fn telemetry_rules() -> Vec<ColumnRule<'static>> {
+    const REQUIRED: &[&str] = &[
+        "t", "cmt_q1", "cmt_q2", "cmt_q3", "cmt_q4", "cmt_w1", "cmt_w2", "cmt_w3", "cmt_a1",
+        "cmt_a2", "cmt_a3", "acm_q1", "acm_q2", "acm_q3", "acm_q4", "acm_w1", "acm_w2", "acm_w3",
+        "acm_a1", "acm_a2", "acm_a3",
+    ];
+    let mut rules: Vec<ColumnRule> = REQUIRED
+        .iter()
+        .map(|name| ColumnRule {
+            name,
+            text: None,
+            required: true,
+        })
+        .collect();
+    rules.push(ColumnRule {
+        name: "mode",
+        text: Some(&MODES),
+        required: true,
+    });
+    rules.push(ColumnRule {
+        name: "controller",
+        text: Some(&["RWA", "RCS"]),
+        required: false,
+    });
+    rules
+}
+
+/// `t` of a telemetry file: every row has one, from 0 on, strictly increasing.
+fn check_times(t: &[f64], file: &str) -> Result<(), String> {
+    let mut last = -f64::INFINITY;
+    for (i, x) in t.iter().enumerate() {
+        if !(x.is_finite() && *x >= 0.0 && *x > last) {
+            return Err(format!(
+                "{file}:{}: column `t`: `{x}` does not follow {last} (times are at least 0 and \
+                 increase)",
+                i + 2
+            ));
+        }
+        last = *x;
+    }
+    Ok(())
+}
+
+/// summary.json: a JSON object whose `duration_s`, if there, is a positive number.
+fn read_summary(text: &str, path: &Path) -> Result<Value, PlotError> {
+    let bad = |why: String| PlotError::Input(format!("{}: {why}", path.display()));
+    let v: Value = serde_json::from_str(text).map_err(|e| bad(format!("not JSON: {e}")))?;
+    if !v.is_object() {
+        return Err(bad("not a run summary (a JSON object)".into()));
+    }
+    let d = &v["duration_s"];
+    if !d.is_null() && !d.as_f64().is_some_and(|d| d > 0.0 && d <= MAX_CELL) {
+        return Err(bad(format!("`duration_s` {d} is not a positive number")));
+    }
+    Ok(v)
+}
+
+/// The events of events.jsonl: each line a JSON object with `t`, `severity` and `kind`.
+fn read_events(path: &Path) -> Result<Vec<Value>, PlotError> {
+    let Some(text) = read_run_file(path)? else {
+        return Ok(Vec::new());
+    };
+    let mut out = Vec::new();
+    for (n, l) in text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+    {
+        let bad = |why: String| PlotError::Input(format!("{}:{}: {why}", path.display(), n + 1));
+        let v: Value = serde_json::from_str(l).map_err(|e| bad(format!("not JSON: {e}")))?;
+        let ok = v["t"].as_f64().is_some_and(f64::is_finite)
+            && v["severity"].is_string()
+            && v["kind"].is_string();
+        if !ok {
+            return Err(bad(
+                "an event needs a number `t` and strings `severity`, `kind`".into(),
+            ));
+        }
+        out.push(v);
+    }
+    Ok(out)
+}
+
 impl Run {
     pub fn load(dir: &Path) -> Result<Run, PlotError> {
         let tpath = dir.join("telemetry.csv");
-        let src = std::fs::read_to_string(&tpath)
-            .map_err(|e| PlotError::Input(format!("{}: cannot read: {e}", tpath.display())))?;
-        let tel = Csv::parse(&src, &["mode", "controller"]);
-        if !tel.has("t") || !tel.has("cmt_q1") || !tel.has("acm_q1") {
-            return Err(PlotError::Input(format!(
-                "{}: not a run telemetry file (needs columns t, cmt_q1.., acm_q1..)",
-                tpath.display()
-            )));
-        }
+        let tname = tpath.display().to_string();
+        let src = read_run_file(&tpath)?
+            .ok_or_else(|| PlotError::Input(format!("{tname}: cannot read: no such file")))?;
+        let tel = Csv::parse(&src, &tname, &telemetry_rules()).map_err(PlotError::Input)?;
         if tel.rows == 0 {
-            return Err(PlotError::Input(format!(
-                "{}: no telemetry rows",
-                tpath.display()
-            )));
+            return Err(PlotError::Input(format!("{tname}: no telemetry rows")));
         }
-        let summary = std::fs::read_to_string(dir.join("summary.json"))
-            .ok()
-            .and_then(|s| serde_json::from_str::<Value>(&s).ok());
+        check_times(tel.col("t"), &tname).map_err(PlotError::Input)?;
+        let spath = dir.join("summary.json");
+        let summary = read_run_file(&spath)?
+            .map(|s| read_summary(&s, &spath))
+            .transpose()?;
+        let events = read_events(&dir.join("events.jsonl"))?;
         let (scenario, scenario_note) = match std::fs::read_to_string(dir.join("scenario.toml")) {
             Ok(s) => match Scenario::from_str(&s, &dir.join("scenario.toml").display().to_string())
             {
@@ -254,10 +401,15 @@ impl Run {
             },
             Err(e) => (None, Some(format!("no scenario.toml: {e}"))),
         };
-        let timing = std::fs::read_to_string(dir.join("timing.csv"))
-            .ok()
-            .map(|s| Csv::parse(&s, &["task"]))
-            .filter(|c| c.rows > 0 && c.has("task"));
+        let tm_path = dir.join("timing.csv");
+        let timing = match read_run_file(&tm_path)? {
+            Some(s) => Some(
+                Csv::parse(&s, &tm_path.display().to_string(), &timing_rules())
+                    .map_err(PlotError::Input)?,
+            )
+            .filter(|c| c.rows > 0),
+            None => None,
+        };
         let name = summary
             .as_ref()
             .and_then(|s| s.get("scenario"))
@@ -283,6 +435,7 @@ impl Run {
             scenario,
             scenario_note,
             summary,
+            events,
             cons,
             timing,
             cmt_q,
@@ -403,6 +556,23 @@ pub fn file_stem(name: &str) -> String {
             }
         })
         .collect()
+}
+
+/// The columns of timing.csv a picture uses.
+fn timing_rules() -> Vec<ColumnRule<'static>> {
+    let mut rules = vec![ColumnRule {
+        name: "task",
+        text: Some(&["detect", "avoid", "acm", "ivp", "plant", "recorder"]),
+        required: true,
+    }];
+    for name in ["wake_latency_us", "exec_us", "response_us"] {
+        rules.push(ColumnRule {
+            name,
+            text: None,
+            required: true,
+        });
+    }
+    rules
 }
 
 /// The file names `plot_dir` writes for this run, in report order.

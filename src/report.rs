@@ -44,8 +44,7 @@ pub fn report_dir(dir: &Path) -> Result<PathBuf, PlotError> {
     } else {
         files.iter().map(|f| (f.clone(), caption_for(f))).collect()
     };
-    let events = read_events(dir);
-    let html = render(&run, &titles, &events)?;
+    let html = render(&run, &titles, &run.events)?;
     let out = dir.join("report.html");
     std::fs::write(&out, html)
         .map_err(|e| PlotError::Draw(format!("{}: cannot write: {e}", out.display())))?;
@@ -67,17 +66,6 @@ fn caption_for(file: &str) -> String {
             _ => stem.to_string(),
         }
     }
-}
-
-/// events.jsonl as JSON values (unparseable lines kept as text).
-fn read_events(dir: &Path) -> Vec<Value> {
-    let Ok(text) = std::fs::read_to_string(dir.join("events.jsonl")) else {
-        return Vec::new();
-    };
-    text.lines()
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|_| Value::String(l.to_string())))
-        .collect()
 }
 
 /// HTML-escape text.
