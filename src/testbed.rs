@@ -1831,23 +1831,37 @@ extern "C" fn on_stop_signal(sig: libc::c_int) {
     }
 }
 
-/// Note SIGINT, SIGTERM and SIGHUP to the supervisor (see [`signal_stop_note`]), keeping iceoryx2's
-/// handling of the first two (made first here, so it cannot replace ours later).
-fn catch_stop_signals(bus: &Bus) {
-    // iceoryx2 installs its signal handlers on first use
-    bus.node().wait(Duration::ZERO).ok();
+/// Note SIGINT, SIGTERM and SIGHUP to the supervisor (see [`signal_stop_note`]), after whatever
+/// handler was there (iceoryx2's), which ours then calls. Installed when `cmt run` starts, and again
+/// once iceoryx2 has installed its own (it does on first use, replacing ours).
+fn install_stop_handlers() {
+    let ours = on_stop_signal as extern "C" fn(libc::c_int) as usize;
     for (i, sig) in STOP_SIGNALS.iter().enumerate() {
         // SAFETY: sigaction with a zeroed struct, our handler and an empty mask; `old` is ours.
         unsafe {
             let mut new: libc::sigaction = std::mem::zeroed();
-            new.sa_sigaction = on_stop_signal as extern "C" fn(libc::c_int) as usize;
+            new.sa_sigaction = ours;
             libc::sigemptyset(&mut new.sa_mask);
             let mut old: libc::sigaction = std::mem::zeroed();
-            if libc::sigaction(*sig, &new, &mut old) == 0 && old.sa_flags & libc::SA_SIGINFO == 0 {
+            let replaced = libc::sigaction(*sig, &new, &mut old) == 0;
+            if replaced && old.sa_sigaction != ours && old.sa_flags & libc::SA_SIGINFO == 0 {
                 PREVIOUS_HANDLERS[i].store(old.sa_sigaction, Ordering::Relaxed);
             }
         }
     }
+}
+
+/// [`install_stop_handlers`] again after iceoryx2 has installed its handlers (a signal it took in
+/// between counts as SIGTERM: it does not say which).
+fn catch_stop_signals(bus: &Bus) {
+    if let Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) =
+        bus.node().wait(Duration::ZERO)
+    {
+        STOP_SIGNAL
+            .compare_exchange(0, libc::SIGTERM, Ordering::Relaxed, Ordering::Relaxed)
+            .ok();
+    }
+    install_stop_handlers();
 }
 
 fn signal_name(sig: libc::c_int) -> String {
@@ -1994,6 +2008,7 @@ fn is_stopped(pid: u32) -> bool {
 
 /// The supervisor: `cmt run SCENARIO --out DIR`. Returns the process exit code (0, 1, 2, 3).
 pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<RunVerdict, String> {
+    install_stop_handlers();
     let sc = Scenario::load(scenario).map_err(|e| format!("bad input: {e}"))?;
     Services::build(&sc).map_err(|e| format!("bad input: {e}"))?;
     // every file and directory the run makes is its user's alone (iceoryx2's own modes: runs.rs)
@@ -2349,16 +2364,25 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<RunVerdic
     runs::remove_run_files(&run_id);
     drop(lease);
     let done = std::fs::read_to_string(out.join("recorder.done")).unwrap_or_default();
-    if done.is_empty() {
-        return Err(match stop {
-            Some(n) if n.signal == "none" => format!("{}; the run was stopped", n.cause),
-            _ => format!(
-                "the recorder did not finish the run directory (see {})",
-                out.join("recorder.log").display()
-            ),
-        });
+    match stop {
+        _ if !done.is_empty() => finalize_summary(&out, &restarts),
+        Some(n) if n.signal == "none" => Err(format!("{}; the run was stopped", n.cause)),
+        // a signal so early that the recorder had not started: no run files to speak of
+        Some(n) => Ok(RunVerdict {
+            properties_ok: false,
+            interrupted: Some((
+                n.signal,
+                0.0,
+                format!("{}, before the recorder had started; no summary", n.cause),
+            )),
+            degraded: Vec::new(),
+            duration_s: sc.duration_s,
+        }),
+        None => Err(format!(
+            "the recorder did not finish the run directory (see {})",
+            out.join("recorder.log").display()
+        )),
     }
-    finalize_summary(&out, &restarts)
 }
 
 /// The run writing `dir`, if it is live: `cmt ground` and `cmt fault` act on nothing else.

@@ -282,15 +282,17 @@ fn a_degraded_run_says_so_and_does_not_exit_0() {
     );
 }
 
-/// Stale-run cleanup decides by the lock a run holds, never by its name: runs whose ids would have
-/// been read as a dead pid (the id's clock part below 0x10000000), held by a live process, keep their
-/// files while 8 lock-step runs start and stop at random around them; a released one is cleaned up.
+/// Stale-run cleanup decides by the lock a run holds, never by its name: run root paths whose ids
+/// would have been read as a dead pid (the id's clock part below 0x10000000), held by a live process,
+/// keep their files while 8 lock-step runs start and stop at random around them; a released one is
+/// cleaned up, with its shared memory. (The held decoys have no /dev/shm file: a cmt built before
+/// this fix, running elsewhere on the machine, would remove it by its name.)
 /// Every lock-step run loses nothing: a finished one equals `cmt sim` byte for byte, an interrupted
 /// one is a prefix of it.
 #[test]
 fn concurrent_starts_and_cleanups_lose_nothing() {
     let _g = serial();
-    let sc = "tests/data/short_cone.toml";
+    let sc = "config/table2.toml";
     let sim_dir = tmp("conc-sim");
     let st = cmt(&["sim", sc, "--out"]).arg(&sim_dir).status().unwrap();
     assert!(st.success());
@@ -310,9 +312,9 @@ fn concurrent_starts_and_cleanups_lose_nothing() {
             unsafe { libc::flock(std::os::fd::AsRawFd::as_raw_fd(&lock), libc::LOCK_SH) },
             0
         );
-        let shm = PathBuf::from(format!("/dev/shm/cmt_{id}_decoy"));
-        std::fs::write(&shm, b"decoy").unwrap();
-        decoys.push((id, dir, shm, lock));
+        let data = dir.join("data");
+        std::fs::write(&data, b"decoy").unwrap();
+        decoys.push((id, dir, data, lock));
     }
     let mut seed = 0x9e37_79b9_7f4a_7c15u64;
     let mut rand = move |n: u64| {
@@ -325,8 +327,8 @@ fn concurrent_starts_and_cleanups_lose_nothing() {
     for i in 0..8 {
         let dir = tmp(&format!("conc-{i}"));
         let c = start(sc, &dir, &["--lockstep"]);
-        // stop about half of them after a random delay
-        let stop = (rand(2) == 0).then(|| Duration::from_millis(1500 + rand(1500)));
+        // stop about half of them after a random delay (a lone lock-step run of table2 takes 2 s)
+        let stop = (rand(2) == 0).then(|| Duration::from_millis(300 + rand(2000)));
         runs.push((dir, c, stop, Instant::now()));
         std::thread::sleep(Duration::from_millis(rand(400)));
     }
@@ -347,13 +349,33 @@ fn concurrent_starts_and_cleanups_lose_nothing() {
         runs.insert(0, (dir, c, stop, t0));
         std::thread::sleep(Duration::from_millis(20));
     }
-    for (id, dir, shm, _) in &decoys {
-        assert!(
-            dir.exists() && shm.exists(),
-            "decoy {id} of a live holder was removed"
-        );
+    for (id, _, data, _) in &decoys {
+        assert!(data.exists(), "decoy {id} of a live holder was removed");
     }
+    let interrupted = done
+        .iter()
+        .filter(|(_, o, _)| o.status.code() == Some(143))
+        .count();
+    eprintln!(
+        "{} runs: {interrupted} interrupted, the others finished",
+        done.len()
+    );
+    assert!(
+        interrupted >= 1 && interrupted < done.len(),
+        "both kinds of end wanted"
+    );
     for (dir, o, stopped) in &done {
+        if !dir.join("telemetry.csv").exists() {
+            // stopped within moments of its start: it must say so
+            assert!(
+                o.status.code() == Some(143) && text(o).contains("before the recorder had started"),
+                "{}: no telemetry: {:?} {}",
+                dir.display(),
+                o.status,
+                text(o)
+            );
+            continue;
+        }
         let got = rows(dir);
         match o.status.code() {
             Some(0) => assert_eq!(got, want, "{}: differs from cmt sim", dir.display()),
@@ -371,7 +393,9 @@ fn concurrent_starts_and_cleanups_lose_nothing() {
         }
     }
     // released decoys are stale: the next start removes them
-    let (id, dir, shm, lock) = decoys.pop().unwrap();
+    let (id, dir, _, lock) = decoys.pop().unwrap();
+    let shm = PathBuf::from(format!("/dev/shm/cmt_{id}_decoy"));
+    std::fs::write(&shm, b"decoy").unwrap();
     drop(lock);
     let o = finish(
         start(sc, &tmp("conc-last"), &["--lockstep"]),
@@ -380,9 +404,8 @@ fn concurrent_starts_and_cleanups_lose_nothing() {
     );
     assert_eq!(o.status.code(), Some(0), "{}", text(&o));
     assert!(!dir.exists() && !shm.exists(), "stale decoy {id} kept");
-    for (_, dir, shm, _) in &decoys {
+    for (_, dir, _, _) in &decoys {
         std::fs::remove_dir_all(dir).ok();
-        std::fs::remove_file(shm).ok();
     }
 }
 
