@@ -38,7 +38,7 @@ use ipc_types::{
 };
 
 /// The verbs, for messages.
-const VERBS: &[&str] = &[
+pub const VERBS: &[&str] = &[
     "add",
     "modify",
     "remove",

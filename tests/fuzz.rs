@@ -74,14 +74,7 @@ const VALUES: &[&str] = &[
 /// A ground command from `picks`: a verb, its name or set, then key=value words from the verb's keys
 /// with values of every kind (and now and then a stray word), so that many parse and reach CMT.
 fn command(picks: &[usize]) -> String {
-    const VERBS: &[&str] = &[
-        "add",
-        "modify",
-        "remove",
-        "controller",
-        "ellipsoid",
-        "param",
-    ];
+    use cmt::ground::VERBS;
     const NAMES: &[&str] = &["CONE", "extra", "new", "\"a b\"", "RWA", "RCS", "x"];
     const ENTRY: &[&str] = &[
         "celestial=C1",

@@ -4,6 +4,8 @@
 //! guards (a run never claims success it did not have, never loses or exposes data, never acts on a
 //! process that is not its own).
 
+mod common;
+use common::{bin, cmt, root, text, tmp};
 use serde_json::Value;
 use std::os::unix::fs::MetadataExt;
 use std::path::{Path, PathBuf};
@@ -15,26 +17,6 @@ static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_cmt")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("misuse-{name}"));
-    std::fs::remove_dir_all(&d).ok();
-    d
-}
-
-fn cmt(args: &[&str]) -> Command {
-    let mut c = Command::new(bin());
-    c.args(args).current_dir(root());
-    c
 }
 
 /// `cmt run SCENARIO --out DIR EXTRA…`, output captured.
@@ -64,14 +46,6 @@ fn finish(mut c: Child, limit: Duration, what: &str) -> Output {
         std::thread::sleep(Duration::from_millis(20));
     }
     c.wait_with_output().unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 fn json(path: &Path) -> Value {
@@ -428,22 +402,16 @@ fn fault_and_ground_act_only_on_a_live_runs_own_processes() {
         p["acm"] = Value::from(pid);
         std::fs::write(dir.join("processes.json"), p.to_string()).unwrap();
     };
+    // `cmt VERB DIR ARGS…` must be refused as bad input, saying `why`
+    let refused = |verb: &str, dir: &Path, args: &[&str], why: &str| {
+        let o = cmt(&[verb]).arg(dir).args(args).output().unwrap();
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(text(&o).contains(why), "{}", text(&o));
+    };
     forge(&dir, bystander.id());
     let t = Instant::now();
-    let f = cmt(&["fault"])
-        .arg(&dir)
-        .args(["kill", "acm"])
-        .output()
-        .unwrap();
-    assert_eq!(f.status.code(), Some(2), "{}", text(&f));
-    assert!(text(&f).contains("not live"), "{}", text(&f));
-    let g = cmt(&["ground"])
-        .arg(&dir)
-        .args(["remove", "CONE"])
-        .output()
-        .unwrap();
-    assert_eq!(g.status.code(), Some(2), "{}", text(&g));
-    assert!(text(&g).contains("not live"), "{}", text(&g));
+    refused("fault", &dir, &["kill", "acm"], "not live");
+    refused("ground", &dir, &["remove", "CONE"], "not live");
     assert!(
         t.elapsed() < Duration::from_secs(3),
         "refusals took {:?}",
@@ -458,16 +426,11 @@ fn fault_and_ground_act_only_on_a_live_runs_own_processes() {
     let c = start("tests/data/short_cone.toml", &live, &["--speed", "20"]);
     processes(&live);
     forge(&live, bystander.id());
-    let f = cmt(&["fault"])
-        .arg(&live)
-        .args(["kill", "acm"])
-        .output()
-        .unwrap();
-    assert_eq!(f.status.code(), Some(2), "{}", text(&f));
-    assert!(
-        text(&f).contains("not a process of this run"),
-        "{}",
-        text(&f)
+    refused(
+        "fault",
+        &live,
+        &["kill", "acm"],
+        "not a process of this run",
     );
     assert!(
         bystander.try_wait().unwrap().is_none(),

@@ -2,38 +2,12 @@
 //! validation, with FILE:LINE:COL, the range, and numbers printed short; input files are regular,
 //! small and printable. Each test failed on the code before the fix it guards.
 
+mod common;
+use common::{bin, cmt, root, text, tmp};
 use std::io::Write;
 use std::path::PathBuf;
-use std::process::{Command, Output};
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_cmt")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(format!("misuse-{name}"));
-    std::fs::remove_dir_all(&d).ok();
-    d
-}
-
-fn cmt(args: &[&str]) -> Command {
-    let mut c = Command::new(bin());
-    c.args(args).current_dir(root());
-    c
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
 
 /// A scenario file written next to the run directories.
 fn scenario_file(name: &str, text: &str) -> PathBuf {
@@ -244,15 +218,15 @@ fn line_set(text: &str, n: usize, f: impl Fn(&str) -> String) -> String {
         + "\n"
 }
 
+/// Where `col` is in the header of a CSV text.
+fn column(text: &str, col: &str) -> usize {
+    let header = text.lines().next().unwrap();
+    header.split(',').position(|h| h == col).unwrap()
+}
+
 /// Set the cell of `col` in line `n` of a CSV text.
 fn cell_set(text: &str, n: usize, col: &str, v: &'static str) -> String {
-    let i = text
-        .lines()
-        .next()
-        .unwrap()
-        .split(',')
-        .position(|h| h == col)
-        .unwrap();
+    let i = column(text, col);
     line_set(text, n, |l| {
         let mut c: Vec<&str> = l.split(',').collect();
         c[i] = v;
@@ -277,13 +251,7 @@ fn damages() -> Vec<Damage> {
             &format!("no_{col}"),
             &["telemetry.csv:1", &format!("`{col}`")],
             edit("telemetry.csv", move |t| {
-                let i = t
-                    .lines()
-                    .next()
-                    .unwrap()
-                    .split(',')
-                    .position(|h| h == col)
-                    .unwrap();
+                let i = column(t, col);
                 t.lines()
                     .map(|l| {
                         let mut c: Vec<&str> = l.split(',').collect();

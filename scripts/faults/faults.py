@@ -85,7 +85,7 @@ CASES = {
     'ground_bad':     ('ground', [('add K11 celestial=NOPE body=X half_angle_deg=5', False, r'unknown inertial vector'),
                                   ('add CONE celestial=C1 body=X half_angle_deg=5', False, r'already exists'),
                                   ('remove CONE', False, r'shaping the avoidance'),
-                                  ('ellipsoid RCS rate_deg_s=0,0,0 accel_deg_s2=0.02,0.02,0.04', False, r'must be finite and > 0'),
+                                  ('ellipsoid RCS rate_deg_s=0,0,0 accel_deg_s2=0.02,0.02,0.04', False, r'is outside \[0.0001, 90\] deg/s'),
                                   ('modify CONE half_angle_deg=200', False, r'shaping the avoidance|not in')], 40,
                        dict(event=None, within=0,
                         response='each rejected with its reason; the table is unchanged')),
