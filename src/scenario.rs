@@ -9,6 +9,12 @@
 //! # Rules and extensions beyond INTERFACES.md
 //!
 //! General:
+//! - The file is a regular file of at most 4 MiB ([`MAX_SCENARIO_BYTES`]); `name` is printable text
+//!   of at most 100 characters; `duration_s` is in (0, 86400] s ([`MAX_DURATION_S`]).
+//! - One validation: after its own checks the loader runs those of the services (ACM's planner, the
+//!   plant's configuration, IVP's tables, CMT's table, ellipsoid and parameter ranges) and reports
+//!   their errors at the key concerned, so `validate` rejects exactly what `sim` and `run` would.
+//!   Numbers in messages are printed short ([`ipc_types::compact`]: `1e308`).
 //! - Unknown keys are errors everywhere (with a "did you mean" for near misses), so a misspelt optional
 //!   key never silently falls back to its default.
 //! - Numbers may be written as TOML integers or floats; `inf` and `nan` are rejected.
@@ -19,6 +25,8 @@
 //!   vector names among body vectors, constraint names among constraints.
 //! - At most 16 inertial and 16 body vectors (message capacity), at least one of each; at most 10
 //!   constraints.
+//! - `[limits]` ellipsoid semi-axes: rate in [1e-4, 90] deg/s, acceleration in [1e-6, 90] deg/s²
+//!   (`cmt_core::table::validate_ellipsoids`, also for the ground command `ellipsoid`).
 //!
 //! `[[constraint]]`:
 //! - `max_time_s` (default 0 = hard cone), `decay_rate` (default 0), `type` (default `"AVOID"`) and
@@ -30,24 +38,26 @@
 //!
 //! `[[inertial_vector]]`: exactly one of
 //! - `direction = [x, y, z]` with optional `angular_velocity_deg_s = [x, y, z]` (deg/s, inertial axis
-//!   times rate; absent or zero: fixed direction), or
+//!   times rate, each component at most 360 deg/s; absent or zero: fixed direction), or
 //! - `table = [{ t_s = 0.0, direction = [..] }, …]` (or `[[inertial_vector.table]]` sub-tables): at
 //!   least one knot, `t_s` ≥ 0 s and strictly increasing, consecutive directions not opposite;
 //!   interpolated along great circles, held before the first and after the last knot.
 //!   `angular_velocity_deg_s` is not allowed with `table`.
 //!
 //! `[[acm.segment]]` (zero or more; after the last one ACM holds), `kind` is one of:
+//! - Rates and accelerations of every segment are at most 360 deg/s and 360 deg/s² ([`MAX_RATE_DEG_S`]).
 //! - `slew`: `to` (quaternion), `max_rate_deg_s` > 0, `max_accel_deg_s2` > 0.
-//! - `hold`: `duration_s` ≥ 0.
+//! - `hold`: `duration_s` > 0.
 //! - `point`: rest-to-rest slew bringing body vector `body` (a `[[body_vector]]` name) onto an inertial
 //!   direction: `target` (an `[[inertial_vector]]` name, its direction at t = 0 is used) or
 //!   `target_direction = [x, y, z]` (exactly one of the two); `max_rate_deg_s` > 0,
 //!   `max_accel_deg_s2` > 0.
-//! - `scan`: constant body rate `rate_deg_s = [x, y, z]` (deg/s) for `duration_s` ≥ 0 s; optional
+//! - `scan`: constant body rate `rate_deg_s = [x, y, z]` (deg/s) for `duration_s` > 0 s; optional
 //!   `accel_deg_s2` ≥ 0 (deg/s², default 0: the rate steps, which provokes a dynamic violation).
 //!
 //! `[cmt]` (optional): tuning parameters, keys exactly the `ipc_types::ParamId` names, starting from
-//! `CmtParams::default()` and each range-checked by `cmt_core::table::set_param`:
+//! `CmtParams::default()` and each range-checked by `cmt_core::table::set_param` (the check ground
+//! commands meet; e.g. `drop_timeout_s` in [0.125, 86400] s):
 //! `k_gain` (1/s), `lookahead_s` (s), `goal_margin_mrad`, `keep_margin_mrad`, `follow_margin_mrad`
 //! (mrad), `timed_margin_s` (s), `merge_angle_mrad`, `goal_tolerance_mrad` (mrad), `drop_timeout_s`
 //! (s), `radial_gain` (1/s). `_mrad` values are milliradians in the file and radians in
@@ -56,8 +66,9 @@
 //!
 //! `[plant]` (optional; without it there is no plant): `enabled` (default true), `inertia_kg_m2 = [3]`
 //! (kg·m²), `bandwidth_rad_s` (rad/s), `damping` (ratio), `torque_limit_rwa_nm = [3]`,
-//! `torque_limit_rcs_nm = [3]` (N·m); every number finite and > 0; absent keys keep the plant's
-//! defaults ([`PlantSection`] has `None` for them).
+//! `torque_limit_rcs_nm = [3]` (N·m); every number finite and > 0, and the plant model's own checks
+//! (a rigid body's inertia, a bandwidth its 25 sub-steps per cycle keep stable); absent keys keep the
+//! plant's defaults ([`PlantSection`] has `None` for them).
 //!
 //! `[[ground_command]]` (optional): `t_s` (s, 0 ≤ t_s ≤ duration_s), `command` (text in the syntax of
 //! [`crate::ground`], checked for syntax and converted here; whether CMT accepts it is decided when it
