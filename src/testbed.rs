@@ -1725,7 +1725,8 @@ pub struct RunOpts {
 
 /// Start service `name` of the run writing `dir`. The service gets its own process group (a Ctrl-C
 /// at the terminal reaches the supervisor alone, which stops the services in order), SIGTERM when
-/// the supervisor dies (so no service outlives its run), and the run's locks (`held`).
+/// the supervisor dies (so no service outlives its run), and the run's locks (`held`). The
+/// parent-death signal follows the thread that forks: call this from the supervisor's main thread.
 fn spawn(name: &str, dir: &Path, held: &[RawFd]) -> std::io::Result<Child> {
     use std::os::unix::process::CommandExt;
     let exe = std::env::current_exe()?;

@@ -222,6 +222,39 @@ fn a_killed_supervisor_takes_its_services_with_it() {
     );
 }
 
+/// A service that keeps dying (here detection, killed 8 times in well under 10 s of wall time) is not
+/// restarted for ever: the run stops with exit 3 and says which service and why, its files complete to
+/// the stop (a detection unable to start had been restarted 731 times, the run "properties ok").
+#[test]
+fn a_service_that_keeps_dying_ends_the_run_with_the_cause() {
+    let _g = serial();
+    let dir = tmp("keeps-dying");
+    std::fs::create_dir_all(&dir).unwrap();
+    let sc = dir.join("kills.toml");
+    let mut text_ = std::fs::read_to_string(root().join("tests/data/short_cone.toml")).unwrap();
+    for i in 0..8 {
+        text_ += &format!("\n[[fault]]\nt_s = {}\nfault = \"kill detect\"\n", 30 + 4 * i);
+    }
+    std::fs::write(&sc, text_).unwrap();
+    let out = dir.join("run");
+    let o = finish(
+        start(sc.to_str().unwrap(), &out, &["--speed", "20"]),
+        Duration::from_secs(30),
+        "run",
+    );
+    let msg = text(&o);
+    assert_eq!(o.status.code(), Some(3), "{msg}");
+    assert!(msg.contains("detect died 6 times") && msg.contains("detect.log"), "{msg}");
+    assert!(!msg.contains("properties ok"), "{msg}");
+    let s = json(&out.join("summary.json"));
+    assert!(
+        s["interrupted"]["cause"].as_str().is_some_and(|c| c.contains("detect died")),
+        "{:#}",
+        s["interrupted"]
+    );
+    assert_eq!(rows(&out).len() as u64, s["cycles"]["rows"].as_u64().unwrap());
+}
+
 /// A scenario whose avoidance results go missing (a dropped link, as when a run's shared memory is
 /// removed under it): the run reaches its end with properties held, but it is degraded, and says so —
 /// `summary.json` `degraded`, the message, and exit status 4 instead of 0.
