@@ -209,17 +209,31 @@ fn a_killed_supervisor_takes_its_services_with_it() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    let s = json(&dir.join("summary.json"));
-    let n = s["cycles"]["rows"].as_u64().unwrap();
+    let n = stopped_because(&dir, "supervisor");
     assert!(n < 2400, "{n} rows: the services ran on");
-    assert_eq!(rows(&dir).len() as u64, n);
-    assert!(
-        s["interrupted"]["cause"]
-            .as_str()
-            .is_some_and(|c| c.contains("supervisor")),
-        "{:#}",
-        s["interrupted"]
-    );
+}
+
+/// The rows of a run stopped before its end, checked: summary.json `interrupted.cause` says `why`,
+/// and telemetry.csv has every row the summary counts.
+fn stopped_because(dir: &Path, why: &str) -> u64 {
+    let s = json(&dir.join("summary.json"));
+    let cause = s["interrupted"]["cause"].as_str().unwrap_or("");
+    assert!(cause.contains(why), "{:#}", s["interrupted"]);
+    let n = s["cycles"]["rows"].as_u64().unwrap();
+    assert_eq!(rows(dir).len() as u64, n);
+    n
+}
+
+/// `base` (a scenario of the repository) with a `[[fault]]` timeline appended, written into `dir`.
+fn with_faults(dir: &Path, base: &str, faults: &[(f64, &str)]) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let mut text_ = std::fs::read_to_string(root().join(base)).unwrap();
+    for (t, f) in faults {
+        text_ += &format!("\n[[fault]]\nt_s = {t:?}\nfault = {f:?}\n");
+    }
+    let p = dir.join("with_faults.toml");
+    std::fs::write(&p, text_).unwrap();
+    p
 }
 
 /// A service that keeps dying (here detection, killed 8 times in well under 10 s of wall time) is not
@@ -229,13 +243,10 @@ fn a_killed_supervisor_takes_its_services_with_it() {
 fn a_service_that_keeps_dying_ends_the_run_with_the_cause() {
     let _g = serial();
     let dir = tmp("keeps-dying");
-    std::fs::create_dir_all(&dir).unwrap();
-    let sc = dir.join("kills.toml");
-    let mut text_ = std::fs::read_to_string(root().join("tests/data/short_cone.toml")).unwrap();
-    for i in 0..8 {
-        text_ += &format!("\n[[fault]]\nt_s = {}\nfault = \"kill detect\"\n", 30 + 4 * i);
-    }
-    std::fs::write(&sc, text_).unwrap();
+    let kills: Vec<(f64, &str)> = (0..8)
+        .map(|i| (30.0 + 4.0 * i as f64, "kill detect"))
+        .collect();
+    let sc = with_faults(&dir, "tests/data/short_cone.toml", &kills);
     let out = dir.join("run");
     let o = finish(
         start(sc.to_str().unwrap(), &out, &["--speed", "20"]),
@@ -244,15 +255,12 @@ fn a_service_that_keeps_dying_ends_the_run_with_the_cause() {
     );
     let msg = text(&o);
     assert_eq!(o.status.code(), Some(3), "{msg}");
-    assert!(msg.contains("detect died 6 times") && msg.contains("detect.log"), "{msg}");
-    assert!(!msg.contains("properties ok"), "{msg}");
-    let s = json(&out.join("summary.json"));
     assert!(
-        s["interrupted"]["cause"].as_str().is_some_and(|c| c.contains("detect died")),
-        "{:#}",
-        s["interrupted"]
+        msg.contains("detect died 6 times") && msg.contains("detect.log"),
+        "{msg}"
     );
-    assert_eq!(rows(&out).len() as u64, s["cycles"]["rows"].as_u64().unwrap());
+    assert!(!msg.contains("properties ok"), "{msg}");
+    stopped_because(&out, "detect died");
 }
 
 /// A scenario whose avoidance results go missing (a dropped link, as when a run's shared memory is
@@ -262,14 +270,11 @@ fn a_service_that_keeps_dying_ends_the_run_with_the_cause() {
 fn a_degraded_run_says_so_and_does_not_exit_0() {
     let _g = serial();
     let dir = tmp("degraded");
-    std::fs::create_dir_all(&dir).unwrap();
-    let sc = dir.join("results_lost.toml");
-    let base = std::fs::read_to_string(root().join("tests/data/fault_cone.toml")).unwrap();
-    std::fs::write(
-        &sc,
-        format!("{base}\n[[fault]]\nt_s = 30.0\nfault = \"drop avoid_result 3\"\n"),
-    )
-    .unwrap();
+    let sc = with_faults(
+        &dir,
+        "tests/data/fault_cone.toml",
+        &[(30.0, "drop avoid_result 3")],
+    );
     let out = dir.join("run");
     let c = start(sc.to_str().unwrap(), &out, &["--lockstep"]);
     let o = finish(c, Duration::from_secs(60), "degraded run");
