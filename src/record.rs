@@ -38,7 +38,7 @@ impl LineLog {
     /// A new, empty file (truncating one that exists).
     pub fn create(path: &Path) -> std::io::Result<LineLog> {
         Ok(LineLog {
-            f: std::fs::File::create(path)?,
+            f: fresh_file(path)?,
             seen: HashMap::new(),
             buf: String::new(),
         })
@@ -189,6 +189,21 @@ pub struct Recorder {
     max_rate_ratio_transient: f64,
     /// Resumed: the epoch of the telemetry last row extrapolates from (see [`Recorder::wants_last`]).
     wants_last: Option<u64>,
+    /// When `telemetry.csv` was last flushed.
+    flushed: std::time::Instant,
+}
+
+/// Wall time after which rows written are flushed to `telemetry.csv` (checked every 8 rows).
+const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_millis(250);
+
+/// A file created anew: an existing one is removed first, so that a reader following the old one (by
+/// its inode) sees that it was replaced rather than cut short.
+fn fresh_file(path: &Path) -> std::io::Result<std::fs::File> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+        _ => {}
+    }
+    std::fs::File::create(path)
 }
 
 /// Keep sub-sampling between rows for hard cones closer than this to their edge, rad.
@@ -198,7 +213,7 @@ const SUBSAMPLES: usize = 10;
 impl Recorder {
     pub fn create(dir: &Path, info: RunInfo) -> std::io::Result<Recorder> {
         std::fs::create_dir_all(dir)?;
-        let mut tel = BufWriter::new(std::fs::File::create(dir.join("telemetry.csv"))?);
+        let mut tel = BufWriter::new(fresh_file(&dir.join("telemetry.csv"))?);
         let mut h = String::from("t,mode");
         for p in ["cmt", "acm"] {
             for (k, n) in [("q", 4), ("w", 3), ("a", 3)] {
@@ -257,6 +272,7 @@ impl Recorder {
             transient_rows: 0,
             max_rate_ratio_transient: 0.0,
             wants_last: None,
+            flushed: std::time::Instant::now(),
         }
     }
 
@@ -557,6 +573,12 @@ impl Recorder {
             gap as u8
         );
         writeln!(self.tel, "{l}")?;
+        // whoever follows the file (cmt watch, the live status) sees the rows within a fraction of a
+        // second of wall time; the bytes are the same whenever they are flushed
+        if self.rows.is_multiple_of(8) && self.flushed.elapsed() >= FLUSH_EVERY {
+            self.tel.flush()?;
+            self.flushed = std::time::Instant::now();
+        }
         let _ = set;
         if tel.cmd.flags & ipc_types::cmd_flags::LIMITS_TRANSIENT != 0 {
             // the ellipsoids shrank under CMT (controller switch, resize): physically unavoidable while
