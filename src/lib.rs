@@ -5,6 +5,7 @@ pub mod bus;
 pub mod campaign;
 pub mod faults;
 pub mod ground;
+pub mod live;
 pub mod plot;
 pub mod record;
 pub mod report;

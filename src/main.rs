@@ -32,6 +32,9 @@ enum Command {
         /// Run directory to write (created if needed).
         #[arg(long)]
         out: PathBuf,
+        /// No live status on stderr (shown only when the run takes over a second).
+        #[arg(long)]
+        quiet: bool,
     },
     /// The multi-process testbed: each service a separate process over iceoryx2; write DIR.
     Run {
@@ -63,6 +66,18 @@ enum Command {
         /// bit for bit whatever the machine's load (timing figures are execution times only).
         #[arg(long, conflicts_with = "realtime")]
         lockstep: bool,
+        /// No live status and no events on stderr.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// A live, full-screen view of the run writing DIR, or a replay of a finished one; a passive
+    /// observer (it only reads DIR). Plain status lines when stdout is not a terminal.
+    Watch {
+        /// Run directory of a live or finished `cmt run` (or of a `cmt sim`).
+        dir: PathBuf,
+        /// Replay speed of a finished run: simulated seconds per second.
+        #[arg(long, default_value_t = 20.0)]
+        speed: f64,
     },
     /// Send a ground command to the live run writing DIR; prints the accept/reject reply.
     Ground {
@@ -156,7 +171,17 @@ fn main() -> ExitCode {
         Command::Campaign(args) => campaign(&args),
         Command::Plot { dir } => plot(&dir),
         Command::Report { dir } => report(&dir),
-        Command::Sim { scenario, out } => sim(&scenario, &out),
+        Command::Sim {
+            scenario,
+            out,
+            quiet,
+        } => sim(&scenario, &out, quiet),
+        Command::Watch { dir, speed } => {
+            match cmt::live::watch::main(&dir, cmt::live::watch::WatchOpts { speed }) {
+                Ok(()) => Outcome::Ok,
+                Err(e) => Outcome::BadInput(format!("error: {e}")),
+            }
+        }
         Command::Run {
             scenario,
             out,
@@ -167,6 +192,7 @@ fn main() -> ExitCode {
             no_affinity,
             no_restart,
             lockstep,
+            quiet,
         } => run(
             &scenario,
             &out,
@@ -179,6 +205,7 @@ fn main() -> ExitCode {
                 },
                 restart: !no_restart,
                 lockstep,
+                quiet,
             },
         ),
         Command::Ground { dir, command } => ground(&dir, &command),
@@ -263,12 +290,24 @@ fn validate(path: &Path) -> Outcome {
     Outcome::Ok
 }
 
-fn sim(path: &Path, out: &Path) -> Outcome {
+/// `cmt sim` shows its live status only when the run takes longer than this.
+const SIM_STATUS_AFTER: std::time::Duration = std::time::Duration::from_secs(1);
+
+fn sim(path: &Path, out: &Path, quiet: bool) -> Outcome {
     let sc = match Scenario::load(path) {
         Ok(s) => s,
         Err(e) => return Outcome::BadInput(e.to_string()),
     };
-    match cmt::sim::simulate(&sc, out) {
+    let status = cmt::live::status::Status::start(
+        out,
+        cmt::live::status::StatusOpts {
+            quiet,
+            after: SIM_STATUS_AFTER,
+        },
+    );
+    let result = cmt::sim::simulate(&sc, out);
+    status.finish();
+    match result {
         Ok(o) if o.properties_ok => {
             println!(
                 "{}: {} cycles, properties ok; run directory {}",

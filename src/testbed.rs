@@ -1595,6 +1595,8 @@ pub struct RunOpts {
     pub restart: bool,
     /// Lock-step clock (see [`Pace`]).
     pub lockstep: bool,
+    /// No live status on stderr (`--quiet`).
+    pub quiet: bool,
 }
 
 fn spawn(name: &str, dir: &Path) -> std::io::Result<Child> {
@@ -1732,6 +1734,13 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
         kids.insert(s.to_string(), c);
     }
     write_processes(&out, &kids);
+    let status = crate::live::status::Status::start(
+        &out,
+        crate::live::status::StatusOpts {
+            quiet: opts.quiet,
+            after: Duration::ZERO,
+        },
+    );
     // scenario-timed ground commands: each goes out two cycles before the epoch it executes at
     let mut sched: Vec<(u64, GroundCommand)> = sc
         .ground
@@ -1965,6 +1974,7 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<bool, Str
             std::thread::sleep(Duration::from_millis(10));
         }
     }
+    status.finish();
     drop(gnd_p);
     drop(ev_p);
     drop(bus);
