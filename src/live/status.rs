@@ -88,6 +88,7 @@ fn follow(dir: PathBuf, opts: StatusOpts, stop: &AtomicBool) {
             while !feed.caught_up() {
                 evs.extend(feed.pump(&mut view, f64::INFINITY));
             }
+            view.refresh_processes();
         }
         held.extend(evs);
         if started.elapsed() >= opts.after {
