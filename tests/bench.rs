@@ -16,6 +16,7 @@ fn num(v: &Value, path: &str) -> f64 {
 }
 
 #[test]
+#[ignore = "long: cmt bench --quick takes about a minute"]
 fn quick_bench_writes_a_well_formed_report() {
     let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("bench-quick");
     let _ = std::fs::remove_dir_all(&out);

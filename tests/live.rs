@@ -486,3 +486,48 @@ fn watching_a_lockstep_run_changes_none_of_its_files() {
     );
     tmux.keys("w", "q");
 }
+
+/// `cmt sim` shows its status only for a run that takes over a second: a 40 000 s scenario on a pipe
+/// ends with the plain status line of the finished run if it took that long, and prints nothing if
+/// the machine was fast enough to finish sooner.
+#[test]
+#[ignore = "long: a 40 000 s scenario in cmt sim (320 000 rows)"]
+fn a_long_sim_shows_its_status_once_it_takes_over_a_second() {
+    let _g = serial();
+    let dir = tmp("long-sim");
+    std::fs::create_dir_all(&dir).unwrap();
+    let base = std::fs::read_to_string(root().join("tests/data/short_cone.toml")).unwrap();
+    assert!(base.contains("duration_s = 300.0"));
+    let sc = dir.join("long.toml");
+    std::fs::write(
+        &sc,
+        base.replace("duration_s = 300.0", "duration_s = 40000.0"),
+    )
+    .unwrap();
+    let out = dir.join("run");
+    let t0 = Instant::now();
+    let o = Command::new(bin())
+        .arg("sim")
+        .arg(&sc)
+        .arg("--out")
+        .arg(&out)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let took = t0.elapsed();
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    if took > Duration::from_millis(1500) {
+        let last = err
+            .lines()
+            .rfind(|l| l.starts_with("status: "))
+            .unwrap_or("");
+        assert!(
+            last.contains("t 39999.9 / 40000.0 s") && last.contains("finished, properties ok"),
+            "took {took:?}; stderr:\n{err}"
+        );
+    } else if took < Duration::from_millis(900) {
+        assert_eq!(err, "", "took {took:?}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

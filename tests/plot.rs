@@ -213,9 +213,10 @@ fn find_chromium() -> Option<PathBuf> {
     None
 }
 
-#[test]
-fn report_is_self_contained_and_loads_in_a_headless_browser() {
-    let dir = tmp("report");
+/// `cmt report` of a sim run into `tmp(tag)`, checked without a browser: every picture embedded,
+/// nothing fetched, the sections there. Returns the report's path and its number of images.
+fn self_contained_report(tag: &str) -> (PathBuf, usize) {
+    let dir = tmp(tag);
     sim("tests/data/short_cone.toml", &dir);
     // no `cmt plot` first: the report draws the missing pictures itself
     let o = Command::new(bin())
@@ -265,14 +266,25 @@ fn report_is_self_contained_and_loads_in_a_headless_browser() {
         assert!(html.contains(id), "{id} missing");
     }
     assert!(html.contains("data-properties-ok=\"true\""));
+    (report, imgs)
+}
 
+#[test]
+fn report_is_self_contained() {
+    self_contained_report("report");
+}
+
+#[test]
+#[ignore = "long: starts a headless browser"]
+fn report_loads_in_a_headless_browser() {
+    let (report, imgs) = self_contained_report("report-browser");
     let Some(chromium) = find_chromium() else {
         if std::env::var("CMT_REQUIRE_CHROMIUM").is_ok_and(|v| v == "1") {
             panic!("CMT_REQUIRE_CHROMIUM=1 but no chromium on PATH");
         }
         eprintln!(
-            "SKIP: report_is_self_contained_and_loads_in_a_headless_browser: chromium not installed \
-             (apt-get install chromium); the static checks above passed"
+            "SKIP: report_loads_in_a_headless_browser: chromium not installed (apt-get install \
+             chromium); the static checks passed"
         );
         return;
     };

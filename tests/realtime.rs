@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::process::Command;
 
 #[test]
+#[ignore = "long: 30 s in real time"]
 fn realtime_run_reports_timing_and_misses_nothing() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let out = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("realtime");

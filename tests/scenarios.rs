@@ -4,6 +4,7 @@
 
 use cmt::scenario::Scenario;
 use cmt::sim::simulate;
+use rayon::prelude::*;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -266,8 +267,10 @@ fn cli_sim_exit_codes() {
 /// independent checker agrees. A new finding is added to the folder while open, so this test lists the
 /// fixed ones by name rather than globbing the folder.
 #[test]
+#[ignore = "long: 28 campaign cases with the independent checker"]
 fn fixed_campaign_findings_hold() {
-    for case in [
+    // the checker (python) takes most of the time: the cases in parallel
+    [
         "case-000001",
         "case-000004",
         "case-000028",
@@ -296,7 +299,9 @@ fn fixed_campaign_findings_hold() {
         "case-006959",
         "case-007353",
         "case-008178",
-    ] {
+    ]
+    .par_iter()
+    .for_each(|&case| {
         let path = root()
             .join("tests/data/campaign_findings")
             .join(format!("{case}.toml"));
@@ -333,5 +338,5 @@ fn fixed_campaign_findings_hold() {
                 );
             }
         }
-    }
+    });
 }

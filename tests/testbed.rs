@@ -175,6 +175,7 @@ fn lockstep_run_equals_sim_byte_for_byte() {
 /// equals `cmt sim`; a run with misses must account for every one of them (a deadline-miss event per
 /// miss, a marked gap row for every skipped detection cycle, a row for every cycle) — both can fail.
 #[test]
+#[ignore = "long: two scenarios at speed 20 in real time"]
 fn run_at_speed_20_equals_sim_or_accounts_for_its_misses() {
     let _g = serial();
     for sc in [
@@ -265,6 +266,7 @@ fn run_at_speed_20_equals_sim_or_accounts_for_its_misses() {
 }
 
 #[test]
+#[ignore = "long: two runs at once in real time"]
 fn parallel_runs_do_not_collide() {
     let _g = serial();
     let sc = "tests/data/short_dynamic.toml";
@@ -297,6 +299,7 @@ fn parallel_runs_do_not_collide() {
 }
 
 #[test]
+#[ignore = "long: a real-time run with faults and ground commands from outside"]
 fn live_run_faults_and_ground_commands() {
     let _g = serial();
     let sc = "tests/data/short_cone.toml";

@@ -3,7 +3,7 @@
 //! Every case is generated from one `u64` seed by a small deterministic generator ([`Case::generate`]),
 //! so a failure message names the seed and the class, and
 //! `CMT_PROP_SEED=<seed> CMT_PROP_CLASS=<class> cargo test -p cmt-core --release --test properties \
-//!  reproduce -- --ignored --nocapture` replays it. proptest draws the seeds (no shrinking: a smaller seed
+//!  tool_reproduce -- --ignored --nocapture` replays it. proptest draws the seeds (no shrinking: a smaller seed
 //! is an unrelated case) from a fixed RNG seed, so every run checks the same cases; set
 //! `CMT_PROP_RANDOM=1` to draw new ones.
 //!
@@ -26,13 +26,14 @@
 //!    comes near any cone is pure pass-through;
 //! 6. an extra DETECT or OFF constraint (a cone right on ACM's path) leaves every command bit-identical.
 //!
-//! Run by default: `p1_to_p4_single_cone` (one cone of any kind), the multi-constraint generators
+//! The generator tests — `p1_to_p4_single_cone` (one cone of any kind), the multi-constraint
 //! `p1_to_p4_hard_cones`, `…_timed_and_hard_cones`, `…_one_body_vector`, `…_rotating_…` and
-//! `…_constant_rate_paths`, `p4_pass_through_*_within_120_deg_*`,
-//! `p6_detect_and_off_never_change_the_output`, and the `regression_*` replays of bugs these tests
-//! found and that are fixed. Ignored, with the reason: the full pass-through test, and one
-//! `known_failure_*` replay per open failure mechanism (run them with `--ignored`). The `survey` tool
-//! measures a class's failure rate over deterministic seeds.
+//! `…_constant_rate_paths`, the two `p4_pass_through_*` and `p6_detect_and_off_never_change_the_output`
+//! — run a tenth of their cases in the README's test command and all of them as their `*_full` twins
+//! in the long tier (`#[ignore = "long: …"]`, `scripts/test_long.sh`). The `regression_*` replays of
+//! bugs these tests found, now fixed, always run. The `tool_*` tests are ignored tools driven by
+//! environment variables: `tool_reproduce` replays one case, `tool_survey` measures a class's failure
+//! rate over deterministic seeds.
 
 mod common;
 use cmt_acm::{Acm, Segment};
@@ -703,6 +704,32 @@ fn runner(cases: u32) -> TestRunner {
     })
 }
 
+/// The README's test command runs this share of each generator's cases; the long tier (`--ignored`)
+/// runs them all. The fixed seed source draws the cases in the same order, so the quick run checks the
+/// first of the full run's cases.
+const QUICK_SHARE: u32 = 10;
+
+/// A generator test in two tiers: `$quick` on the first [`QUICK_SHARE`]-th of `$n` cases, `$full` (long
+/// tier) on all `$n`; `$body` runs them with `$cases` bound to the count.
+macro_rules! tiered {
+    ($(#[$doc:meta])* $quick:ident, $full:ident, $n:expr, |$cases:ident| $body:expr $(,)?) => {
+        $(#[$doc])*
+        #[test]
+        fn $quick() {
+            let $cases: u32 = $n / QUICK_SHARE;
+            $body
+        }
+
+        $(#[$doc])*
+        #[test]
+        #[ignore = "long: the full case count"]
+        fn $full() {
+            let $cases: u32 = $n;
+            $body
+        }
+    };
+}
+
 fn report(name: &str, s: &Stats, secs: f64) {
     eprintln!(
         "{name}: {} cases, {} rows in {secs:.1} s; avoidance engaged in {} ({} rejoined by the end); \
@@ -742,14 +769,16 @@ fn properties_1_to_4(name: &str, class: Class, cases: u32, min_engaged: f64) {
     );
 }
 
-/// One cone — hard or timed, fixed or rotating — under RCS or RWA limits, slews and constant rates within
-/// and beyond the limits. (Surveyed over 11000 seeds: one failure, now `regression_single_cone_coast_after_engagement`.)
-#[test]
-fn p1_to_p4_single_cone() {
-    properties_1_to_4("single cone", Class::Single, 700, 0.2);
-}
+tiered!(
+    /// One cone — hard or timed, fixed or rotating — under RCS or RWA limits, slews and constant rates within
+    /// and beyond the limits. (Surveyed over 11000 seeds: one failure, now `regression_single_cone_coast_after_engagement`.)
+    p1_to_p4_single_cone,
+    p1_to_p4_single_cone_full,
+    700,
+    |n| properties_1_to_4("single cone", Class::Single, n, 0.2)
+);
 
-// The full generators below are surveyed (`survey`, 1000 deterministic seeds each). Failures per class
+// The full generators below are surveyed (`tool_survey`, 1000 deterministic seeds each). Failures per class
 // (hard, onebody, const, rotating, timed): static joint escape 2, 2, 2, 3, 10; escape judged by
 // propagation 0, 0, 0, 2, 7; plus the escape rollout that verifies every accepted candidate 0, 0, 0, 0, 4.
 // The remaining four are all timed accumulators passing T with two or more constraints active at once
@@ -757,30 +786,37 @@ fn p1_to_p4_single_cone() {
 // but the timed one passes on the fixed seed and runs; see the `known_failure_*` replays at the end of
 // the file for one reproduction of each open mechanism.
 
-#[test]
-fn p1_to_p4_hard_cones() {
-    properties_1_to_4("hard cones", Class::Hard, 500, 0.2);
-}
+tiered!(p1_to_p4_hard_cones, p1_to_p4_hard_cones_full, 500, |n| {
+    properties_1_to_4("hard cones", Class::Hard, n, 0.2)
+});
 
-#[test]
-fn p1_to_p4_hard_cones_one_body_vector() {
-    properties_1_to_4("hard cones, one body vector", Class::OneBody, 500, 0.2);
-}
+tiered!(
+    p1_to_p4_hard_cones_one_body_vector,
+    p1_to_p4_hard_cones_one_body_vector_full,
+    500,
+    |n| properties_1_to_4("hard cones, one body vector", Class::OneBody, n, 0.2)
+);
 
-#[test]
-fn p1_to_p4_timed_and_hard_cones() {
-    properties_1_to_4("timed and hard cones", Class::Timed, 500, 0.2);
-}
+tiered!(
+    p1_to_p4_timed_and_hard_cones,
+    p1_to_p4_timed_and_hard_cones_full,
+    500,
+    |n| properties_1_to_4("timed and hard cones", Class::Timed, n, 0.2)
+);
 
-#[test]
-fn p1_to_p4_rotating_celestial_vectors() {
-    properties_1_to_4("rotating celestial vectors", Class::Rotating, 400, 0.2);
-}
+tiered!(
+    p1_to_p4_rotating_celestial_vectors,
+    p1_to_p4_rotating_celestial_vectors_full,
+    400,
+    |n| properties_1_to_4("rotating celestial vectors", Class::Rotating, n, 0.2)
+);
 
-#[test]
-fn p1_to_p4_constant_rate_paths() {
-    properties_1_to_4("constant-rate paths", Class::ConstRate, 300, 0.2);
-}
+tiered!(
+    p1_to_p4_constant_rate_paths,
+    p1_to_p4_constant_rate_paths_full,
+    300,
+    |n| properties_1_to_4("constant-rate paths", Class::ConstRate, n, 0.2)
+);
 
 /// The pass-through variant of a `Timed`-class case: the path scaled into the ellipsoids; `None` unless
 /// ACM's path keeps every cone farther than the stopping distance at the largest rate (with the
@@ -866,31 +902,40 @@ fn pass_through(name: &str, cases: u32, max_axis_angle: Option<f64>) {
     );
 }
 
-/// Property 4, second half: ACM's path stays far from every cone (farther than the stopping distance at
-/// the largest rate plus the look-ahead travel plus 3°) and within the ellipsoids.
-#[test]
-fn p4_pass_through_far_from_cones() {
-    pass_through("pass-through", 600, None);
-}
+tiered!(
+    /// Property 4, second half: ACM's path stays far from every cone (farther than the stopping distance at
+    /// the largest rate plus the look-ahead travel plus 3°) and within the ellipsoids.
+    p4_pass_through_far_from_cones,
+    p4_pass_through_far_from_cones_full,
+    600,
+    |n| pass_through("pass-through", n, None)
+);
 
-/// As `p4_pass_through_far_from_cones`, on the paths that also keep every body vector within 120° of
-/// its cone's axis (away from the antipodes, where a false imminence was fixed by capping the stopping
-/// distance).
-#[test]
-fn p4_pass_through_far_from_cones_within_120_deg_of_axes() {
-    pass_through("pass-through (≤ 120° from the axes)", 600, Some(120.0 * D));
-}
+tiered!(
+    /// As `p4_pass_through_far_from_cones`, on the paths that also keep every body vector within 120° of
+    /// its cone's axis (away from the antipodes, where a false imminence was fixed by capping the stopping
+    /// distance).
+    p4_pass_through_far_from_cones_within_120_deg_of_axes,
+    p4_pass_through_far_from_cones_within_120_deg_of_axes_full,
+    600,
+    |n| pass_through("pass-through (≤ 120° from the axes)", n, Some(120.0 * D))
+);
 
-/// Property 6: the same run with an extra DETECT or OFF constraint — a cone centred on where ACM's path
-/// puts one of the body vectors (a third of the way through a slew, half-way through a constant-rate
-/// segment), inserted at a random table position — gives bit-identical commands (state, mode, flags) on
-/// every row, compared with the run without it (IVP publishing the extra vector in both). A hard DETECT
-/// cone on ACM's path is also reported (a `detect_violation` event); an OFF one never is. Any geometry:
-/// properties 1–4 are not asserted here.
-#[test]
-fn p6_detect_and_off_never_change_the_output() {
+tiered!(
+    /// Property 6: the same run with an extra DETECT or OFF constraint — a cone centred on where ACM's path
+    /// puts one of the body vectors (a third of the way through a slew, half-way through a constant-rate
+    /// segment), inserted at a random table position — gives bit-identical commands (state, mode, flags) on
+    /// every row, compared with the run without it (IVP publishing the extra vector in both). A hard DETECT
+    /// cone on ACM's path is also reported (a `detect_violation` event); an OFF one never is. Any geometry:
+    /// properties 1–4 are not asserted here.
+    p6_detect_and_off_never_change_the_output,
+    p6_detect_and_off_never_change_the_output_full,
+    200,
+    |n| detect_and_off_invariance(n)
+);
+
+fn detect_and_off_invariance(n_cases: u32) {
     let t0 = std::time::Instant::now();
-    let n_cases = 200;
     let engaged = RefCell::new(0u32);
     let res = runner(n_cases).run(&any::<u64>(), |seed| {
         let class = [Class::Hard, Class::Timed, Class::Rotating, Class::ConstRate][(seed % 4) as usize];
@@ -1118,7 +1163,7 @@ fn regression_pass_through_near_antipode() {
 /// `CMT_PROP_KEEP=0,2` (keep only those cones) and `CMT_PROP_TRACE=1` (a row per second).
 #[test]
 #[ignore = "tool: replays one case named by CMT_PROP_SEED / CMT_PROP_CLASS"]
-fn reproduce() {
+fn tool_reproduce() {
     let seed: u64 = std::env::var("CMT_PROP_SEED")
         .expect("CMT_PROP_SEED")
         .parse()
@@ -1180,7 +1225,7 @@ fn reproduce() {
 /// prints each failure (with its seed) and the summary, never fails.
 #[test]
 #[ignore = "tool: failure survey over CMT_SURVEY_N deterministic seeds of CMT_PROP_CLASS"]
-fn survey() {
+fn tool_survey() {
     let n: u64 = std::env::var("CMT_SURVEY_N")
         .map(|v| v.parse().unwrap())
         .unwrap_or(200);
