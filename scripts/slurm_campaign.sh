@@ -16,18 +16,28 @@
 # extra sbatch options in SBATCH_OPTS (partition, account, time limit...). Run with DRY_RUN=1 to print
 # the sbatch commands instead of submitting them.
 set -euo pipefail
-cd "$(dirname "$0")/.."
 if [ $# -lt 4 ]; then
   echo "usage: $0 BASE.toml N SEED OUT [SHARDS]" >&2
   exit 2
 fi
+# paths are the caller's (relative to where the script is started), resolved before moving to the
+# checkout, where the default binary is built and the jobs start
+[ -f "$1" ] || { echo "$1: no such file" >&2; exit 2; }
 base=$(realpath "$1"); n=$2; seed=$3; out=$(realpath -m "$4"); shards=${5:-16}
-cmt=${CMT:-$PWD/target/release/cmt}
+if [ -n "${CMT:-}" ]; then cmt=$(realpath "$(command -v "$CMT")"); fi
+cd "$(dirname "$0")/.."
+cmt=${cmt:-$PWD/target/release/cmt}
 if [ -z "${CMT:-}" ] && [ -z "${DRY_RUN:-}" ]; then cargo build --release; fi
 "$cmt" validate "$base" >/dev/null || { echo "$base is not a valid scenario" >&2; exit 2; }
 mkdir -p "$out/logs"
 cpus=${CPUS_PER_TASK:-8}
-submit() { if [ -n "${DRY_RUN:-}" ]; then echo "sbatch $*" >&2; echo 1; else sbatch --parsable "$@"; fi; }
+# `sbatch --parsable` prints the job id, followed by `;CLUSTER` on a multi-cluster installation
+submit() {
+  if [ -n "${DRY_RUN:-}" ]; then echo "sbatch $*" >&2; echo 1; return; fi
+  local id
+  id=$(sbatch --parsable "$@")
+  echo "${id%%;*}"
+}
 
 array=$(submit ${SBATCH_OPTS:-} \
   --job-name=cmt-campaign --array=0-$((shards - 1)) --cpus-per-task="$cpus" \

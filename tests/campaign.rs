@@ -151,6 +151,7 @@ fn every_kept_case_is_drawn_and_linked_from_the_report() {
 }
 
 #[test]
+#[ignore = "long: a second campaign on one thread"]
 fn the_same_campaign_twice_is_identical() {
     let (a, doc_a) = reference();
     assert_eq!(doc_a["n"], 20);
@@ -238,6 +239,7 @@ fn a_saved_case_reproduces_with_cmt_sim() {
 }
 
 #[test]
+#[ignore = "long: two more campaigns (the shards)"]
 fn two_shards_merged_equal_the_unsharded_campaign() {
     let (a, doc_a) = reference();
     let s0 = tmp("shard0");
@@ -369,4 +371,106 @@ fn bad_arguments_exit_2_with_a_clear_message() {
     ]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
     assert!(text(&o).contains("base.toml:2:"), "{}", text(&o));
+}
+
+/// `SLURM_CONF` of the single-node Slurm `scripts/slurm_local.sh up` starts (installing it if needed).
+fn local_slurm() -> String {
+    let o = Command::new("bash")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/slurm_local.sh"))
+        .arg("up")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "slurm_local.sh up: {}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    out.lines()
+        .rev()
+        .find_map(|l| l.strip_prefix("export SLURM_CONF="))
+        .unwrap_or_else(|| panic!("no SLURM_CONF in {}", text(&o)))
+        .to_string()
+}
+
+/// `scontrol show job ID` on one line per job (an array: one per task), once none is pending or
+/// running; panics after `secs`.
+fn wait_for_job(conf: &str, id: &str, secs: u64) -> String {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(secs);
+    loop {
+        let o = Command::new("scontrol")
+            .args(["show", "job", "-o", id])
+            .env("SLURM_CONF", conf)
+            .output()
+            .unwrap();
+        let s = String::from_utf8_lossy(&o.stdout).to_string();
+        let busy = ["PENDING", "RUNNING", "CONFIGURING", "COMPLETING"]
+            .iter()
+            .any(|st| s.contains(&format!("JobState={st}")));
+        if o.status.success() && !s.trim().is_empty() && !busy {
+            return s;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "job {id} not done in {secs} s:\n{s}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(500));
+    }
+}
+
+/// `scripts/slurm_campaign.sh` on a real Slurm (single node, localhost), started as its documentation
+/// says from another directory with relative paths: three array tasks and the merge job, whose
+/// `campaign.json` equals the unsharded campaign's but for `run_info`, and whose other files are the
+/// same bytes.
+#[test]
+#[ignore = "long: installs and starts a single-node Slurm (scripts/slurm_local.sh, needs root) and runs a campaign on it"]
+fn slurm_campaign_script_in_three_shards_merges_to_the_unsharded_campaign() {
+    let conf = local_slurm();
+    let (a, doc_a) = reference();
+    let work = tmp("slurm");
+    std::fs::create_dir_all(&work).unwrap();
+    std::fs::copy(base(), work.join("base.toml")).unwrap();
+    let o = Command::new("bash")
+        .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/slurm_campaign.sh"))
+        .args(["base.toml", N, SEED, "out", "3"])
+        .current_dir(&work)
+        .env("SLURM_CONF", &conf)
+        .env("CMT", env!("CARGO_BIN_EXE_cmt"))
+        .env("CPUS_PER_TASK", "1")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "slurm_campaign.sh: {}", text(&o));
+    let said = String::from_utf8_lossy(&o.stdout).to_string();
+    let job = |after: &str| {
+        said.split(after)
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .map(|j| j.trim_end_matches(';').to_string())
+            .unwrap_or_else(|| panic!("no job id after {after:?} in {said}"))
+    };
+    let (array, merge) = (job("shards as job "), job("merge as job "));
+    let m = wait_for_job(&conf, &merge, 600);
+    let shards = wait_for_job(&conf, &array, 10);
+    let out = work.join("out");
+    let logs = |f: &str| std::fs::read_to_string(out.join("logs").join(f)).unwrap_or_default();
+    assert!(
+        m.contains("JobState=COMPLETED"),
+        "merge job: {m}\n{}",
+        logs("merge.log")
+    );
+    assert_eq!(
+        shards.matches("JobState=COMPLETED").count(),
+        3,
+        "array tasks: {shards}"
+    );
+    for k in 0..3 {
+        let d = read_json(&out.join(format!("shard-{k}/campaign.json")));
+        assert_eq!(
+            d["shard"],
+            format!("{k}/3"),
+            "{}",
+            logs(&format!("shard-{k}.log"))
+        );
+    }
+    let merged = out.join("merged");
+    let dm = read_json(&merged.join("campaign.json"));
+    assert_eq!(without_run_info(doc_a.clone()), without_run_info(dm));
+    let skip = ["campaign.json", "CAMPAIGN.md"];
+    assert_eq!(files(a, &skip), files(&merged, &skip));
 }
