@@ -384,14 +384,20 @@ pub fn compact(view: &View, wall: Duration) -> String {
         let states: Vec<String> = states.iter().map(|(s, n)| format!("{n} {s}")).collect();
         l.push_str(&format!(" · processes {}", states.join(", ")));
     }
-    if let Some(f) = &view.finished {
-        l.push_str(match (&f.interrupted, f.properties_ok) {
+    l.push_str(ending(view));
+    l
+}
+
+/// How a finished run ended, as a suffix of a status line (empty while it runs).
+fn ending(view: &View) -> &'static str {
+    match &view.finished {
+        None => "",
+        Some(f) => match (&f.interrupted, f.properties_ok) {
             (Some(_), _) => " · interrupted",
             (None, true) => " · finished, properties ok",
             (None, false) => " · finished, a property was violated",
-        });
+        },
     }
-    l
 }
 
 fn progress_line(view: &View, wall: Duration) -> String {
@@ -418,13 +424,7 @@ fn progress_line(view: &View, wall: Duration) -> String {
         frac * 100.0,
         clock(wall.as_secs_f64())
     );
-    if let Some(f) = &view.finished {
-        l.push_str(match (&f.interrupted, f.properties_ok) {
-            (Some(_), _) => " · interrupted",
-            (None, true) => " · finished, properties ok",
-            (None, false) => " · finished, a property was violated",
-        });
-    }
+    l.push_str(ending(view));
     l
 }
 

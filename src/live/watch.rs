@@ -354,35 +354,38 @@ fn cone_row(c: &Cone, t: f64) -> Row<'static> {
     ])
 }
 
+/// A bordered table with a bold header row and columns of the given widths.
+fn table<'a>(
+    rows: Vec<Row<'a>>,
+    widths: &[u16],
+    header: &[&'a str],
+    title: impl Into<Line<'a>>,
+) -> Table<'a> {
+    Table::new(rows, widths.iter().map(|w| Constraint::Length(*w)))
+        .header(Row::new(header.to_vec()).style(Style::default().add_modifier(Modifier::BOLD)))
+        .block(Block::default().borders(Borders::ALL).title(title))
+}
+
 fn cones(f: &mut Frame, view: &View, area: Rect) {
     let t = view.t();
     let rows: Vec<Row> = view.cones.iter().map(|c| cone_row(c, t)).collect();
-    let table = Table::new(
-        rows,
-        [
-            Constraint::Length(10),
-            Constraint::Length(16),
-            Constraint::Length(8),
-            Constraint::Length(10),
-            Constraint::Length(13),
-            Constraint::Length(13),
-            Constraint::Length(13),
-        ],
-    )
-    .header(
-        Row::new([
-            "cone",
-            "type",
-            "Θ",
-            "separation",
-            "margin",
-            "closest",
-            "inside / T",
-        ])
-        .style(Style::default().add_modifier(Modifier::BOLD)),
-    )
-    .block(Block::default().borders(Borders::ALL).title(" cones "));
-    f.render_widget(table, area);
+    f.render_widget(
+        table(
+            rows,
+            &[10, 16, 8, 10, 13, 13, 13],
+            &[
+                "cone",
+                "type",
+                "Θ",
+                "separation",
+                "margin",
+                "closest",
+                "inside / T",
+            ],
+            " cones ",
+        ),
+        area,
+    );
 }
 
 const CONE_COLORS: [Color; 6] = [
@@ -498,24 +501,15 @@ fn timing(f: &mut Frame, view: &View, area: Rect) {
     } else {
         " timing: response µs ".to_string()
     };
-    let table = Table::new(
-        rows,
-        [
-            Constraint::Length(7),
-            Constraint::Length(7),
-            Constraint::Length(5),
-            Constraint::Length(5),
-            Constraint::Length(7),
-            Constraint::Length(7),
-            Constraint::Length(8),
-        ],
-    )
-    .header(
-        Row::new(["task", "cycles", "miss", "late", "p50", "p99", "max"])
-            .style(Style::default().add_modifier(Modifier::BOLD)),
-    )
-    .block(Block::default().borders(Borders::ALL).title(title));
-    f.render_widget(table, area);
+    f.render_widget(
+        table(
+            rows,
+            &[7, 7, 5, 5, 7, 7, 8],
+            &["task", "cycles", "miss", "late", "p50", "p99", "max"],
+            title,
+        ),
+        area,
+    );
 }
 
 fn events(f: &mut Frame, view: &View, area: Rect) {
@@ -562,19 +556,13 @@ fn processes(f: &mut Frame, view: &View, area: Rect) {
     } else {
         " processes: none (cmt sim) ".into()
     };
-    let table = Table::new(
-        rows,
-        [
-            Constraint::Length(11),
-            Constraint::Length(9),
-            Constraint::Length(8),
-            Constraint::Length(9),
-        ],
-    )
-    .header(
-        Row::new(["process", "pid", "state", "restarts"])
-            .style(Style::default().add_modifier(Modifier::BOLD)),
-    )
-    .block(Block::default().borders(Borders::ALL).title(title));
-    f.render_widget(table, area);
+    f.render_widget(
+        table(
+            rows,
+            &[11, 9, 8, 9],
+            &["process", "pid", "state", "restarts"],
+            title,
+        ),
+        area,
+    );
 }
