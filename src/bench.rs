@@ -391,9 +391,10 @@ fn testbed_run(
     let _ = std::fs::remove_dir_all(&dir);
     let exe = std::env::current_exe().map_err(|e| e.to_string())?;
     let mut cmd = Command::new(exe);
+    // --quiet: the figures are the testbed's own, without the live status reading the files
     cmd.arg("run")
         .arg(scenario)
-        .args(["--realtime", "--out"])
+        .args(["--realtime", "--quiet", "--out"])
         .arg(&dir)
         .stdout(Stdio::null());
     if !fifo {
@@ -493,7 +494,7 @@ fn max_speed(work: &Path, scenario: &Path, quick: bool) -> Result<Value, String>
         let _ = Command::new(&exe)
             .arg("run")
             .arg(scenario)
-            .args(["--speed", &format!("{speed}"), "--out"])
+            .args(["--speed", &format!("{speed}"), "--quiet", "--out"])
             .arg(&dir)
             .stdout(Stdio::null())
             .status()

@@ -229,7 +229,7 @@ fn status_events() -> usize {
     cmt::live::status::PLAIN_EVENTS
 }
 
-/// On a terminal: the status block is redrawn while the run goes (its time advances between two
+/// On a terminal (a run at speed 40): the status block is redrawn while the run goes (its time advances between two
 /// screens), names the mode, the nearest cone, the deadlines and every process with its pid; events
 /// are printed above it. `cmt watch` attached from another terminal shows the run live with the same
 /// pids, then FINISHED.
@@ -243,7 +243,7 @@ fn a_live_run_redraws_its_status_and_cmt_watch_attaches_to_it() {
     tmux.start(
         "run",
         &format!(
-            "{} run tests/data/short_cone.toml --speed 20 --out {}",
+            "{} run tests/data/short_cone.toml --speed 40 --out {}",
             bin(),
             dir.display()
         ),
@@ -264,7 +264,7 @@ fn a_live_run_redraws_its_status_and_cmt_watch_attaches_to_it() {
     let t1 = shown_t(&first);
     let second = tmux.wait_for("run", 3, |s| shown_t(s) > t1);
     for want in [
-        "short_cone · cmt run at 20× · t ",
+        "short_cone · cmt run at 40× · t ",
         "mode ",
         "nearest AVOID CONE: margin ",
         "deadlines: detect ",
@@ -438,7 +438,7 @@ fn watching_a_lockstep_run_changes_none_of_its_files() {
         160,
         48,
     );
-    std::thread::sleep(Duration::from_millis(300));
+    tmux.wait_for("w", 10, |s| s.contains("waiting for a run to start in"));
     let mut run = Command::new(bin())
         .args(["run", sc, "--lockstep", "--out"])
         .arg(&watched)

@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 /// Screen refresh period.
 const TICK: Duration = Duration::from_millis(200);
 /// How long `cmt watch` waits for a run directory to get its first file.
-const WAIT_FOR_RUN: Duration = Duration::from_secs(10);
+const WAIT_FOR_RUN: Duration = Duration::from_secs(30);
 
 /// Options of `cmt watch`.
 #[derive(Debug, Clone, Copy)]
@@ -60,10 +60,15 @@ pub fn main(dir: &Path, opts: WatchOpts) -> Result<(), String> {
         return Err(format!("--speed {}: must be a positive number", opts.speed));
     }
     let started = Instant::now();
+    let mut said = false;
     while !["telemetry.csv", "run.json"]
         .iter()
         .any(|f| dir.join(f).exists())
     {
+        if dir.is_dir() && !said {
+            eprintln!("waiting for a run to start in {} …", dir.display());
+            said = true;
+        }
         if started.elapsed() > WAIT_FOR_RUN || !dir.is_dir() {
             return Err(format!(
                 "{}: not a run directory (no telemetry.csv or run.json)",
