@@ -44,7 +44,7 @@ impl LineLog {
     /// A new, empty file (truncating one that exists).
     pub fn create(path: &Path) -> std::io::Result<LineLog> {
         Ok(LineLog {
-            f: std::fs::File::create(path).map_err(io_at(path))?,
+            f: fresh_file(path).map_err(io_at(path))?,
             path: path.to_path_buf(),
             seen: HashMap::new(),
             buf: String::new(),
@@ -208,6 +208,21 @@ pub struct Recorder {
     results_missing: u64,
     /// The run was stopped before its end, at this scenario time (see [`Recorder::stop_here`]).
     stopped_at: Option<f64>,
+    /// When `telemetry.csv` was last flushed.
+    flushed: std::time::Instant,
+}
+
+/// Wall time after which rows written are flushed to `telemetry.csv` (checked every 8 rows).
+const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_millis(250);
+
+/// A file created anew: an existing one is removed first, so that a reader following the old one (by
+/// its inode) sees that it was replaced rather than cut short.
+fn fresh_file(path: &Path) -> std::io::Result<std::fs::File> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+        _ => {}
+    }
+    std::fs::File::create(path)
 }
 
 /// Keep sub-sampling between rows for hard cones closer than this to their edge, rad.
@@ -218,7 +233,7 @@ impl Recorder {
     pub fn create(dir: &Path, info: RunInfo) -> std::io::Result<Recorder> {
         std::fs::create_dir_all(dir).map_err(io_at(dir))?;
         let tel_path = dir.join("telemetry.csv");
-        let mut tel = BufWriter::new(std::fs::File::create(&tel_path).map_err(io_at(&tel_path))?);
+        let mut tel = BufWriter::new(fresh_file(&tel_path).map_err(io_at(&tel_path))?);
         let mut h = String::from("t,mode");
         for p in ["cmt", "acm"] {
             for (k, n) in [("q", 4), ("w", 3), ("a", 3)] {
@@ -285,6 +300,7 @@ impl Recorder {
             wants_last: None,
             results_missing: 0,
             stopped_at: None,
+            flushed: std::time::Instant::now(),
         }
     }
 
@@ -614,6 +630,12 @@ impl Recorder {
             gap as u8
         );
         writeln!(self.tel, "{l}").map_err(io_at(&self.tel_path))?;
+        // whoever follows the file (cmt watch, the live status) sees the rows within a fraction of a
+        // second of wall time; the bytes are the same whenever they are flushed
+        if self.rows.is_multiple_of(8) && self.flushed.elapsed() >= FLUSH_EVERY {
+            self.tel.flush().map_err(io_at(&self.tel_path))?;
+            self.flushed = std::time::Instant::now();
+        }
         let _ = set;
         if tel.cmd.flags & ipc_types::cmd_flags::LIMITS_TRANSIENT != 0 {
             // the ellipsoids shrank under CMT (controller switch, resize): physically unavoidable while

@@ -1721,6 +1721,8 @@ pub struct RunOpts {
     pub restart: bool,
     /// Lock-step clock (see [`Pace`]).
     pub lockstep: bool,
+    /// No live status on stderr (`--quiet`).
+    pub quiet: bool,
 }
 
 /// Start service `name` of the run writing `dir`. The service gets its own process group (a Ctrl-C
@@ -2107,6 +2109,13 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<RunVerdic
     let mut deaths: BTreeMap<String, Vec<i64>> = BTreeMap::new();
     let mut stop: Option<StopNote> = None;
     write_processes(&out, &kids);
+    let status = crate::live::status::Status::start(
+        &out,
+        crate::live::status::StatusOpts {
+            quiet: opts.quiet,
+            after: Duration::ZERO,
+        },
+    );
     // scenario-timed ground commands: each goes out two cycles before the epoch it executes at
     let mut sched: Vec<(u64, GroundCommand)> = sc
         .ground
@@ -2359,6 +2368,7 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<RunVerdic
     for l in loads {
         let _ = l.join();
     }
+    status.finish();
     drop(gnd_p);
     drop(ev_p);
     drop(bus);
