@@ -640,6 +640,15 @@ impl Feed {
     /// infinity: everything). Returns the events applied. A file replaced by a new run starts the view
     /// afresh.
     pub fn pump(&mut self, view: &mut View, until: f64) -> Vec<Ev> {
+        // processes.json and summary.json before the files: the recorder writes summary.json after its
+        // last row and event, so a run seen finished here has its files complete for the reads below
+        if self
+            .refreshed
+            .is_none_or(|r| r.elapsed() > std::time::Duration::from_millis(200))
+        {
+            view.refresh_processes();
+            self.refreshed = Some(std::time::Instant::now());
+        }
         let (r1, tel) = self.tel.read();
         let (r2, ev) = self.ev.read();
         let (r3, tim) = self.tim.read();
@@ -696,13 +705,6 @@ impl Feed {
             if let Some((_, l)) = self.tim_q.pop_front() {
                 view.timing_line(&l);
             }
-        }
-        if self
-            .refreshed
-            .is_none_or(|r| r.elapsed() > std::time::Duration::from_millis(200))
-        {
-            view.refresh_processes();
-            self.refreshed = Some(std::time::Instant::now());
         }
         out
     }

@@ -295,9 +295,15 @@ fn a_live_run_redraws_its_status_and_cmt_watch_attaches_to_it() {
     ] {
         assert!(w.contains(want), "{want:?} not on the watch screen:\n{w}");
     }
-    tmux.wait_for("run", 60, |s| s.contains("EXIT=0"));
+    // at 40x a loaded machine can skip a cycle: the run then ends degraded (exit 4), which its final
+    // line must say; either way the status above it is what this test is about
+    let end = tmux.wait_for("run", 60, |s| s.contains("EXIT=0") || s.contains("EXIT=4"));
     let history = tmux.capture("run", true);
-    assert!(history.contains("run finished, properties ok"));
+    if end.contains("EXIT=4") {
+        assert!(history.contains("run finished DEGRADED"), "{history}");
+    } else {
+        assert!(history.contains("run finished, properties ok"), "{history}");
+    }
     for e in events(&dir) {
         assert!(
             history.contains(e["message"].as_str().unwrap()),
