@@ -1,7 +1,10 @@
 //! `cmt`: the Constraint Monitor testbed command line (INTERFACES.md).
 //!
 //! Exit status: 0 success; 1 a run finished but violated a SPEC §8 property; 2 bad input (scenario,
-//! ground command, command line); other non-zero for internal failure.
+//! ground command, command line); 3 internal failure (an I/O error, a service that cannot be kept
+//! running); 4 `cmt run` reached its end with the properties held but degraded (gap rows, avoidance
+//! results missing: summary.json `degraded`); 128 + N a run interrupted by signal N (130 SIGINT,
+//! 143 SIGTERM, 129 SIGHUP; summary.json `interrupted`).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -11,6 +14,8 @@ use cmt::scenario::Scenario;
 
 /// Exit status for bad input (INTERFACES.md).
 const EXIT_BAD_INPUT: u8 = 2;
+/// Exit status of a `cmt run` that reached its end, properties held, but degraded.
+const EXIT_DEGRADED: u8 = 4;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -32,6 +37,9 @@ enum Command {
         /// Run directory to write (created if needed).
         #[arg(long)]
         out: PathBuf,
+        /// No live status on stderr (shown only when the run takes over a second).
+        #[arg(long)]
+        quiet: bool,
     },
     /// The multi-process testbed: each service a separate process over iceoryx2; write DIR.
     Run {
@@ -63,6 +71,18 @@ enum Command {
         /// bit for bit whatever the machine's load (timing figures are execution times only).
         #[arg(long, conflicts_with = "realtime")]
         lockstep: bool,
+        /// No live status and no events on stderr.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// A live, full-screen view of the run writing DIR, or a replay of a finished one; a passive
+    /// observer (it only reads DIR). Plain status lines when stdout is not a terminal.
+    Watch {
+        /// Run directory of a live or finished `cmt run` (or of a `cmt sim`).
+        dir: PathBuf,
+        /// Replay speed of a finished run: simulated seconds per second.
+        #[arg(long, default_value_t = 20.0)]
+        speed: f64,
     },
     /// Send a ground command to the live run writing DIR; prints the accept/reject reply.
     Ground {
@@ -136,6 +156,8 @@ enum Outcome {
     Internal(String),
     /// Bad input: the message says what and where.
     BadInput(String),
+    /// Another status, with the message for stderr (an interrupted or a degraded run).
+    Status(u8, String),
 }
 
 fn main() -> ExitCode {
@@ -156,7 +178,17 @@ fn main() -> ExitCode {
         Command::Campaign(args) => campaign(&args),
         Command::Plot { dir } => plot(&dir),
         Command::Report { dir } => report(&dir),
-        Command::Sim { scenario, out } => sim(&scenario, &out),
+        Command::Sim {
+            scenario,
+            out,
+            quiet,
+        } => sim(&scenario, &out, quiet),
+        Command::Watch { dir, speed } => {
+            match cmt::live::watch::main(&dir, cmt::live::watch::WatchOpts { speed }) {
+                Ok(()) => Outcome::Ok,
+                Err(e) => Outcome::BadInput(format!("error: {e}")),
+            }
+        }
         Command::Run {
             scenario,
             out,
@@ -167,6 +199,7 @@ fn main() -> ExitCode {
             no_affinity,
             no_restart,
             lockstep,
+            quiet,
         } => run(
             &scenario,
             &out,
@@ -179,6 +212,7 @@ fn main() -> ExitCode {
                 },
                 restart: !no_restart,
                 lockstep,
+                quiet,
             },
         ),
         Command::Ground { dir, command } => ground(&dir, &command),
@@ -226,6 +260,10 @@ fn main() -> ExitCode {
             eprintln!("{msg}");
             ExitCode::from(EXIT_BAD_INPUT)
         }
+        Outcome::Status(code, msg) => {
+            eprintln!("{msg}");
+            ExitCode::from(code)
+        }
     }
 }
 
@@ -263,12 +301,28 @@ fn validate(path: &Path) -> Outcome {
     Outcome::Ok
 }
 
-fn sim(path: &Path, out: &Path) -> Outcome {
-    let sc = match Scenario::load(path) {
+/// `cmt sim` shows its live status only when the run takes longer than this.
+const SIM_STATUS_AFTER: std::time::Duration = std::time::Duration::from_secs(1);
+
+fn sim(path: &Path, out: &Path, quiet: bool) -> Outcome {
+    let sc = match load(path) {
         Ok(s) => s,
-        Err(e) => return Outcome::BadInput(e.to_string()),
+        Err(o) => return o,
     };
-    match cmt::sim::simulate(&sc, out) {
+    let _taken = match cmt::runs::claim_out_dir(out) {
+        Ok(l) => l,
+        Err(e) => return Outcome::BadInput(format!("error: {e}")),
+    };
+    let status = cmt::live::status::Status::start(
+        out,
+        cmt::live::status::StatusOpts {
+            quiet,
+            after: SIM_STATUS_AFTER,
+        },
+    );
+    let result = cmt::sim::simulate(&sc, out);
+    status.finish();
+    match result {
         Ok(o) if o.properties_ok => {
             println!(
                 "{}: {} cycles, properties ok; run directory {}",
@@ -284,32 +338,64 @@ fn sim(path: &Path, out: &Path) -> Outcome {
             o.cycles,
             out.display()
         )),
-        Err(cmt::sim::SimError::Input(m)) => Outcome::BadInput(m),
-        Err(e) => Outcome::Internal(e.to_string()),
+        Err(cmt::sim::SimError::Input(m)) => Outcome::BadInput(format!("error: {m}")),
+        Err(e) => Outcome::Internal(format!("error: {e}")),
     }
 }
 
 fn run(path: &Path, out: &Path, opts: cmt::testbed::RunOpts) -> Outcome {
-    if !(opts.speed.is_finite() && opts.speed > 0.0 && opts.speed <= 1000.0) {
-        return Outcome::BadInput(format!("--speed {}: must be in (0, 1000]", opts.speed));
+    let (lo, hi) = cmt::testbed::SPEED_RANGE;
+    if !(opts.speed.is_finite() && opts.speed >= lo && opts.speed <= hi) {
+        return Outcome::BadInput(format!(
+            "error: --speed {}: must be in [{lo}, {hi}]",
+            ipc_types::compact(opts.speed)
+        ));
     }
     match cmt::testbed::supervise(path, out, opts) {
-        Ok(true) => {
-            println!(
-                "run finished, properties ok; run directory {}",
-                out.display()
-            );
-            Outcome::Ok
-        }
-        Ok(false) => Outcome::PropertyViolated(format!(
-            "run finished; a SPEC section 8 property was violated (see {}/summary.json)",
-            out.display()
-        )),
+        Ok(v) => verdict(&v, out),
         Err(e) if e.starts_with("bad input: ") => {
-            Outcome::BadInput(e["bad input: ".len()..].to_string())
+            Outcome::BadInput(format!("error: {}", &e["bad input: ".len()..]))
         }
-        Err(e) => Outcome::Internal(e),
+        Err(e) => Outcome::Internal(format!("error: {e}")),
     }
+}
+
+/// The final word of a `cmt run`: an interrupted run says so first (its own status), then a violated
+/// property (1), then a degraded run (4, never "properties ok" alone).
+fn verdict(v: &cmt::testbed::RunVerdict, out: &Path) -> Outcome {
+    let dir = out.display();
+    let degraded = if v.degraded.is_empty() {
+        String::new()
+    } else {
+        format!("; degraded: {}", v.degraded.join("; "))
+    };
+    if let Some((signal, at_s, cause)) = &v.interrupted {
+        let msg = format!(
+            "run interrupted at t = {at_s} s of {} s ({cause}): files complete up to there, see \
+             {dir}/summary.json `interrupted`{degraded}",
+            v.duration_s
+        );
+        return match cmt::testbed::signal_number(signal) {
+            Some(n) => Outcome::Status(128 + n as u8, msg),
+            None => Outcome::Internal(format!("error: {msg}")),
+        };
+    }
+    if !v.properties_ok {
+        return Outcome::PropertyViolated(format!(
+            "run finished; a SPEC section 8 property was violated (see {dir}/summary.json){degraded}"
+        ));
+    }
+    if !v.degraded.is_empty() {
+        return Outcome::Status(
+            EXIT_DEGRADED,
+            format!(
+                "run finished DEGRADED, properties held over what was recorded{degraded} (see \
+                 {dir}/summary.json `degraded`)"
+            ),
+        );
+    }
+    println!("run finished, properties ok; run directory {dir}");
+    Outcome::Ok
 }
 
 fn ground(dir: &Path, words: &[String]) -> Outcome {
