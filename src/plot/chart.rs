@@ -4,14 +4,17 @@
 use std::ops::Range;
 use std::path::Path;
 
-use plotters::coord::ranged1d::{DefaultFormatting, KeyPointHint, Ranged};
+use plotters::coord::ranged1d::{
+    AsRangedCoord, DefaultFormatting, KeyPointHint, Ranged, ValueFormatter,
+};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::text_anchor;
 
 use super::data::Run;
-use super::style::{font, SHADE};
-use super::DynResult;
+use super::style::{bold, font, tick, SHADE};
+use super::{DynResult, Picture};
 
 /// Axis with explicit ticks: linear, logarithmic or symmetric-logarithmic (linear within ±c).
 #[derive(Clone, Debug)]
@@ -23,7 +26,7 @@ pub(crate) struct Axis {
 }
 
 #[derive(Clone, Copy, Debug)]
-pub(super) enum Scale {
+enum Scale {
     Linear,
     Log,
     SymLog(f64),
@@ -164,7 +167,7 @@ pub(super) fn thin(seg: &[(f64, f64)], n: usize) -> Vec<(f64, f64)> {
 
 /// Min/max envelope of a time series: per bucket of consecutive points, the lowest and the highest in
 /// their order, so spikes and steps survive while the point count drops to about `2·buckets`.
-pub(super) fn envelope(seg: &[(f64, f64)], buckets: usize) -> Vec<(f64, f64)> {
+fn envelope(seg: &[(f64, f64)], buckets: usize) -> Vec<(f64, f64)> {
     if seg.len() <= 2 * buckets || buckets == 0 {
         return seg.to_vec();
     }
@@ -307,8 +310,7 @@ pub(super) fn clip_polygon(
 }
 
 /// The coordinates of a chart with two `f64` ranges.
-pub(super) type XY =
-    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>;
+pub(super) type XY = Cartesian2d<RangedCoordf64, RangedCoordf64>;
 
 /// Draw a polyline clipped to the chart's ranges, solid or dashed (`Some((dash, gap))` pixels).
 pub(super) fn polyline<DB: DrawingBackend>(
@@ -356,7 +358,7 @@ pub(super) fn legend<DB: DrawingBackend>(
 where
     DB::ErrorType: 'static,
 {
-    legend_sized(area, x, y, entries, 17, 22, 30)
+    legend_sized(area, (x, y), entries, (17, 22, 30))
 }
 
 /// Legend that fits the area's height: the normal size, else smaller type and spacing.
@@ -377,28 +379,56 @@ where
     let n = entries.len() as i32;
     for (size, line, gap) in [(17, 22, 30), (15, 18, 25), (13, 15, 20)] {
         if n * gap + lines * line <= avail {
-            return legend_sized(area, x, y, entries, size, line, gap);
+            return legend_sized(area, (x, y), entries, (size, line, gap));
         }
     }
-    legend_sized(area, x, y, entries, 12, 13, 17)
+    legend_sized(area, (x, y), entries, (12, 13, 17))
 }
 
 /// Legend with a font size, a line step within an entry and a step between entries (pixels).
-pub(super) fn legend_sized<DB: DrawingBackend>(
+fn legend_sized<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    x: i32,
-    mut y: i32,
+    (x, mut y): (i32, i32),
     entries: &[(Mark, String)],
-    size: u32,
-    line_step: i32,
-    gap: i32,
+    (size, line_step, gap): (u32, i32, i32),
 ) -> DynResult<i32>
 where
     DB::ErrorType: 'static,
 {
     for (m, text) in entries {
+        m.draw(area, (x, y))?;
+        let mut first = true;
+        for text_line in text.lines() {
+            if !first {
+                y += line_step;
+            }
+            first = false;
+            area.draw_text(
+                text_line,
+                &font(size).pos(text_anchor::Pos::new(
+                    text_anchor::HPos::Left,
+                    text_anchor::VPos::Center,
+                )),
+                (x + 52, y),
+            )?;
+        }
+        y += gap;
+    }
+    Ok(y)
+}
+
+impl Mark {
+    /// Draw the mark in the 40 pixels right of `(x, y)`.
+    fn draw<DB: DrawingBackend>(
+        &self,
+        area: &DrawingArea<DB, Shift>,
+        (x, y): (i32, i32),
+    ) -> DynResult<()>
+    where
+        DB::ErrorType: 'static,
+    {
         let c = (x + 20, y);
-        match m {
+        match self {
             Mark::Line(col, w) => {
                 area.draw(&PathElement::new(
                     vec![(x, y), (x + 40, y)],
@@ -437,24 +467,8 @@ where
                 area.draw(&Cross::new(c, 6, col.stroke_width(2)))?;
             }
         }
-        let mut first = true;
-        for text_line in text.lines() {
-            if !first {
-                y += line_step;
-            }
-            first = false;
-            area.draw_text(
-                text_line,
-                &font(size).pos(text_anchor::Pos::new(
-                    text_anchor::HPos::Left,
-                    text_anchor::VPos::Center,
-                )),
-                (x + 52, y),
-            )?;
-        }
-        y += gap;
+        Ok(())
     }
-    Ok(y)
 }
 
 /// Width and height from a PNG file's IHDR (None if not a PNG).
@@ -477,20 +491,83 @@ pub(super) fn in_view(p: (f64, f64), xr: &Range<f64>, yr: &Range<f64>) -> bool {
 
 pub(super) const WIDE_W: u32 = 1500;
 /// Buckets of the min/max envelope of time series (about one per two pixels).
-pub(super) const ENVELOPE: usize = 600;
+const ENVELOPE: usize = 600;
 /// Width of the legend column beside time plots.
 pub(super) const LEGEND_W: u32 = 380;
 
+/// A drawing area of a picture.
+pub(super) type Area<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+/// A chart with time (s) along x.
+pub(super) type TimeChart<'a, Y> =
+    ChartContext<'a, BitMapBackend<'a>, Cartesian2d<RangedCoordf64, Y>>;
+
+/// Draw a picture `WIDE_W` pixels wide and `h` high into `file` of the run directory: `title` along
+/// the top (`header`: its band's height and the text's offset), `body` in the area beneath.
+pub(super) fn wide_picture(
+    run: &Run,
+    (file, h): (&str, u32),
+    title: String,
+    header: (u32, i32),
+    body: impl FnOnce(&Area) -> DynResult<()>,
+) -> DynResult<Picture> {
+    let path = run.dir.join(file);
+    {
+        let root = BitMapBackend::new(&path, (WIDE_W, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (top, rest) = root.split_vertically(header.0);
+        top.draw_text(&title, &bold(24), (20, header.1))?;
+        body(&rest)?;
+        root.present()?;
+    }
+    Ok(Picture {
+        file: file.to_string(),
+        width: WIDE_W,
+        height: h,
+        title,
+    })
+}
+
+/// The title band of the time pictures.
+pub(super) const TIME_HEADER: (u32, i32) = (50, 14);
+
+/// A time panel on `area`: t over `0..dur`, `y` up (labelled by `y_fmt`, titled `y_desc`, in a
+/// label area `y_label` pixels wide), a light mesh.
+pub(super) fn time_panel<'a, R>(
+    area: &Area<'a>,
+    dur: f64,
+    (y, y_label): (R, u32),
+    y_desc: &str,
+    y_fmt: &dyn Fn(&f64) -> String,
+) -> DynResult<TimeChart<'a, R::CoordDescType>>
+where
+    R: AsRangedCoord<Value = f64>,
+    R::CoordDescType: ValueFormatter<f64>,
+{
+    let mut chart = ChartBuilder::on(area)
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(y_label)
+        .build_cartesian_2d(0.0..dur, y)?;
+    chart
+        .configure_mesh()
+        .x_label_formatter(&tick)
+        .y_label_formatter(y_fmt)
+        .light_line_style(RGBColor(242, 242, 242))
+        .x_desc("t (s)")
+        .y_desc(y_desc)
+        .label_style(font(16))
+        .axis_desc_style(font(17))
+        .draw()?;
+    Ok(chart)
+}
+
 /// Shade the run's avoidance intervals over the full height `y0..y1` of a time chart.
-pub(super) fn shade_intervals<DB: DrawingBackend, Y: Ranged<ValueType = f64>>(
-    chart: &mut ChartContext<DB, Cartesian2d<plotters::coord::types::RangedCoordf64, Y>>,
+pub(super) fn shade_intervals<Y: Ranged<ValueType = f64>>(
+    chart: &mut TimeChart<Y>,
     run: &Run,
     y0: f64,
     y1: f64,
-) -> DynResult<()>
-where
-    DB::ErrorType: 'static,
-{
+) -> DynResult<()> {
     for (a, b) in run.avoidance_intervals() {
         chart.draw_series(std::iter::once(Rectangle::new(
             [(a, y0), (b, y1)],
@@ -501,13 +578,41 @@ where
 }
 
 /// A time series as runs of finite points, `f` applied to the values.
-pub(super) fn series_runs(t: &[f64], y: &[f64], f: impl Fn(f64) -> f64) -> Vec<Vec<(f64, f64)>> {
+fn series_runs(t: &[f64], y: &[f64], f: impl Fn(f64) -> f64) -> Vec<Vec<(f64, f64)>> {
     let pts: Vec<Option<(f64, f64)>> = t
         .iter()
         .zip(y)
         .map(|(&t, &y)| (t.is_finite() && y.is_finite()).then(|| (t, f(y))))
         .collect();
     runs(&pts, f64::INFINITY)
+}
+
+/// Draw the series `y` of the run's rows (`f` applied) as a line, or dashed, through the min/max
+/// envelope of each run of finite points.
+pub(super) fn draw_series<Y: Ranged<ValueType = f64>>(
+    chart: &mut TimeChart<Y>,
+    run: &Run,
+    (y, f): (&[f64], &dyn Fn(f64) -> f64),
+    style: ShapeStyle,
+    dashed: bool,
+) -> DynResult<()> {
+    for seg in series_runs(&run.t, y, f) {
+        let seg = envelope(&seg, ENVELOPE);
+        if dashed {
+            chart.draw_series(DashedLineSeries::new(seg, 10, 6, style))?;
+        } else {
+            chart.draw_series(LineSeries::new(seg, style))?;
+        }
+    }
+    Ok(())
+}
+
+/// The largest finite value, at least 0.
+pub(super) fn max_finite(v: &[f64]) -> f64 {
+    v.iter()
+        .copied()
+        .filter(|x| x.is_finite())
+        .fold(0.0, f64::max)
 }
 
 #[cfg(test)]

@@ -128,7 +128,7 @@ impl Csv {
             .map_or(&[][..], |v| &v[..])
     }
 
-    pub(super) fn vec4(&self, prefix: &str) -> Vec<Option<[f64; 4]>> {
+    fn vec4(&self, prefix: &str) -> Vec<Option<[f64; 4]>> {
         let c: Vec<&[f64]> = (1..=4).map(|i| self.col(&format!("{prefix}{i}"))).collect();
         (0..self.rows)
             .map(|r| {
@@ -417,6 +417,50 @@ impl Run {
                     .collect()
             })
             .unwrap_or_default()
+    }
+
+    /// A constraint's results from summary.json for a legend: its least margin, its time inside
+    /// against T (timed), when it was demoted.
+    pub(super) fn margin_text(&self, c: &ConsInfo) -> String {
+        let s = self
+            .summary
+            .as_ref()
+            .and_then(|s| s.get("constraints")?.get(&c.name));
+        let m = s
+            .and_then(|s| s.get("min_margin_rad"))
+            .and_then(|v| v.as_f64());
+        let ti = s
+            .and_then(|s| s.get("max_time_inside_s"))
+            .and_then(|v| v.as_f64());
+        let mut out = match m {
+            Some(m) => format!("min margin {:+.2} mrad", m * 1e3),
+            None => "min margin n/a".into(),
+        };
+        if c.max_time > 0.0 {
+            if let Some(ti) = ti {
+                out += &if ti <= c.max_time {
+                    format!(
+                        "\ninside {} of {} s ({} s spare)",
+                        fmt_num(ti),
+                        fmt_num(c.max_time),
+                        fmt_num(c.max_time - ti)
+                    )
+                } else {
+                    format!(
+                        "\ninside {} s, over T = {} s",
+                        fmt_num(ti),
+                        fmt_num(c.max_time)
+                    )
+                };
+            }
+        }
+        if let Some(d) = s
+            .and_then(|s| s.get("demoted_at_s"))
+            .and_then(|v| v.as_f64())
+        {
+            out += &format!("\ndemoted to DETECT at {} s", fmt_num(d));
+        }
+        out
     }
 }
 

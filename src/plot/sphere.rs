@@ -5,12 +5,11 @@ use std::ops::Range;
 
 use cmt_math::{angle_between, Vec3};
 use plotters::prelude::*;
-use serde_json::Value;
 
-use super::chart::{clip_polygon, polyline, runs, thin, Mark, XY};
-use super::data::{ConsInfo, Run, MODES};
-use super::style::{fmt_num, font, mode_color, ACM_LINE, CMT_LINE};
-use super::DynResult;
+use super::chart::{clip_polygon, in_view, polyline, runs, thin, Area, Mark, XY};
+use super::data::{Run, MODES};
+use super::style::{bold, font, mode_color, tick, ACM_LINE, CMT_LINE, RED};
+use super::{DynResult, Picture};
 
 /// Fill the inside of a projected cone edge lightly, when the projection keeps it a simple closed curve
 /// around the inside (every edge point projected and the cone not containing the view's antipode).
@@ -46,7 +45,7 @@ where
 }
 
 /// Is time `t` on the 2 s avoidance grid?
-pub(super) fn on_2s(t: f64) -> bool {
+fn on_2s(t: f64) -> bool {
     let k = (t / 0.125).round() as i64;
     k % 16 == 0 && (t / 0.125 - k as f64).abs() < 1e-6
 }
@@ -83,6 +82,26 @@ impl Proj {
         Proj { n, e1, e2 }
     }
 
+    /// The projection about `n` with up along the first of +Z, +Y, +X not too close to `n`.
+    pub(super) fn about(n: Vec3) -> Proj {
+        Proj::new(n, &UP.map(|(_, u)| u))
+    }
+
+    /// Which of +Z, +Y, +X points up in the picture of [`Proj::about`].
+    pub(super) fn up_name(&self) -> &'static str {
+        UP.iter()
+            .find(|(_, u)| (u - self.n * self.n.dot(u)).norm() > 0.3)
+            .map_or("?", |(s, _)| *s)
+    }
+
+    /// The edge of the cone of half-angle `theta` about `c`, projected.
+    pub(super) fn edge(&self, c: &Vec3, theta: f64) -> Projected {
+        cone_circle(c, theta, 720)
+            .iter()
+            .map(|p| self.xy(p))
+            .collect()
+    }
+
     pub(super) fn xy(&self, p: &Vec3) -> Option<(f64, f64)> {
         let p = p.normalize();
         let rho = angle_between(&p, &self.n);
@@ -99,8 +118,15 @@ impl Proj {
     }
 }
 
+/// The axes tried in turn as "up" of a picture.
+const UP: [(&str, Vec3); 3] = [
+    ("+Z", Vec3::new(0.0, 0.0, 1.0)),
+    ("+Y", Vec3::new(0.0, 1.0, 0.0)),
+    ("+X", Vec3::new(1.0, 0.0, 0.0)),
+];
+
 /// Points of the circle at angle `theta` around unit `c`.
-pub(super) fn cone_circle(c: &Vec3, theta: f64, n: usize) -> Vec<Vec3> {
+fn cone_circle(c: &Vec3, theta: f64, n: usize) -> Vec<Vec3> {
     let c = c.normalize();
     let a = if c.x.abs() < 0.9 {
         Vec3::x()
@@ -118,12 +144,7 @@ pub(super) fn cone_circle(c: &Vec3, theta: f64, n: usize) -> Vec<Vec3> {
 }
 
 /// Square view (equal scale on both axes) containing `pts`, for a plot area of `w × h` pixels.
-pub(super) fn square_view(
-    pts: &[(f64, f64)],
-    w: u32,
-    h: u32,
-    pad: f64,
-) -> (Range<f64>, Range<f64>) {
+fn square_view(pts: &[(f64, f64)], w: u32, h: u32, pad: f64) -> (Range<f64>, Range<f64>) {
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for p in pts {
         x0 = x0.min(p.0);
@@ -146,22 +167,126 @@ pub(super) fn square_view(
     (cx - sx / 2.0..cx + sx / 2.0, cy - sy / 2.0..cy + sy / 2.0)
 }
 
-// the layout of the two pictures on the sphere
+// the frame of the two pictures on the sphere: a title, the square chart, a legend panel on the right
 
-pub(super) const SKY_W: u32 = 1500;
-pub(super) const SKY_H: u32 = 1060;
-pub(super) const SKY_CHART: u32 = 1000;
-pub(super) const SKY_TITLE: u32 = 60;
-pub(super) const SKY_MARGIN: u32 = 15;
-pub(super) const SKY_XLAB: u32 = 55;
-pub(super) const SKY_YLAB: u32 = 70;
+const SKY_W: u32 = 1500;
+const SKY_H: u32 = 1060;
+const SKY_CHART: u32 = 1000;
+const SKY_TITLE: u32 = 60;
+const SKY_MARGIN: u32 = 15;
+const SKY_XLAB: u32 = 55;
+const SKY_YLAB: u32 = 70;
+
+/// The chart of a picture on the sphere.
+pub(super) type SphereChart<'a> = ChartContext<'a, BitMapBackend<'a>, XY>;
+
+/// The region of the projection a picture on the sphere shows.
+pub(super) struct View {
+    pub(super) xr: Range<f64>,
+    pub(super) yr: Range<f64>,
+    /// Neighbouring points farther apart than this are a wrap of the projection, not a line.
+    pub(super) jump: f64,
+}
+
+impl View {
+    /// The square view that holds `pts`, sized for the chart of the picture.
+    pub(super) fn around(pts: &[(f64, f64)]) -> View {
+        let plot_w = SKY_CHART - 2 * SKY_MARGIN - SKY_YLAB;
+        let plot_h = SKY_CHART - 2 * SKY_MARGIN - SKY_XLAB;
+        let (xr, yr) = square_view(pts, plot_w, plot_h, 0.08);
+        let jump = (xr.end - xr.start).max(yr.end - yr.start) * 0.5;
+        View { xr, yr, jump }
+    }
+
+    pub(super) fn contains(&self, p: (f64, f64)) -> bool {
+        in_view(p, &self.xr, &self.yr)
+    }
+}
+
+/// Axis titles of a picture on the sphere.
+pub(super) struct Axes {
+    pub(super) x: String,
+    pub(super) y: String,
+}
+
+/// Draw a picture on the sphere into `file` of the run directory: the title, the chart of `view`
+/// with its mesh, `marks` (cones, vectors), both paths on top, then `panel` beside the chart.
+pub(super) fn sphere_picture(
+    run: &Run,
+    file: String,
+    title: String,
+    (view, axes, paths): (&View, &Axes, &PathSet),
+    marks: impl FnOnce(&mut SphereChart) -> DynResult<()>,
+    panel: impl FnOnce(&Area) -> DynResult<()>,
+) -> DynResult<Picture> {
+    let path = run.dir.join(&file);
+    {
+        let root = BitMapBackend::new(&path, (SKY_W, SKY_H)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (top, rest) = root.split_vertically(SKY_TITLE);
+        top.draw_text(&title, &bold(26), (20, 16))?;
+        let (left, right) = rest.split_horizontally(SKY_CHART);
+        let mut chart = ChartBuilder::on(&left)
+            .margin(SKY_MARGIN)
+            .x_label_area_size(SKY_XLAB)
+            .y_label_area_size(SKY_YLAB)
+            .build_cartesian_2d(view.xr.clone(), view.yr.clone())?;
+        chart
+            .configure_mesh()
+            .x_label_formatter(&tick)
+            .y_label_formatter(&tick)
+            .light_line_style(RGBColor(240, 240, 240))
+            .bold_line_style(RGBColor(215, 215, 215))
+            .x_desc(&axes.x)
+            .y_desc(&axes.y)
+            .label_style(font(16))
+            .axis_desc_style(font(18))
+            .draw()?;
+        marks(&mut chart)?;
+        draw_paths(&mut chart, run, paths, view.jump)?;
+        panel(&right)?;
+        root.present()?;
+    }
+    Ok(Picture {
+        file,
+        width: SKY_W,
+        height: SKY_H,
+        title,
+    })
+}
+
+/// Dashed cone edge (or any projected curve), split where the projection wraps.
+pub(super) fn dashed_curve(
+    chart: &mut SphereChart,
+    curve: &[Option<(f64, f64)>],
+    view: &View,
+    style: ShapeStyle,
+) -> DynResult<()> {
+    for seg in runs(curve, view.jump) {
+        polyline(chart, &seg, style, Some((14, 8)))?;
+    }
+    Ok(())
+}
 
 /// Projected points of a path or curve, `None` where not projectable.
 pub(super) type Projected = Vec<Option<(f64, f64)>>;
 
+/// The projected rows of CMT's and ACM's commanded attitude.
 pub(super) struct PathSet {
-    pub(super) cmt: Vec<Option<(f64, f64)>>,
-    pub(super) acm: Vec<Option<(f64, f64)>>,
+    pub(super) cmt: Projected,
+    pub(super) acm: Projected,
+}
+
+impl PathSet {
+    /// Every projected point of both paths.
+    pub(super) fn points(&self) -> Vec<(f64, f64)> {
+        self.cmt
+            .iter()
+            .chain(&self.acm)
+            .flatten()
+            .copied()
+            .collect()
+    }
 }
 
 /// Both paths' rows projected; `f(q, t)` gives the unit vector to project for a row.
@@ -182,6 +307,7 @@ pub(super) fn project_paths(
     }
 }
 
+/// The mean direction of unit vectors, if they do not cancel out.
 pub(super) fn mean_dir(vs: impl Iterator<Item = Vec3>) -> Option<Vec3> {
     let mut s = Vec3::zeros();
     let mut n = 0usize;
@@ -193,18 +319,7 @@ pub(super) fn mean_dir(vs: impl Iterator<Item = Vec3>) -> Option<Vec3> {
 }
 
 /// Draw both paths, dots, start/end markers into a chart.
-pub(super) fn draw_paths<DB: DrawingBackend>(
-    chart: &mut ChartContext<
-        DB,
-        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
-    >,
-    run: &Run,
-    ps: &PathSet,
-    jump: f64,
-) -> DynResult<()>
-where
-    DB::ErrorType: 'static,
-{
+fn draw_paths(chart: &mut SphereChart, run: &Run, ps: &PathSet, jump: f64) -> DynResult<()> {
     for seg in runs(&ps.acm, jump) {
         polyline(chart, &thin(&seg, 3000), ACM_LINE.stroke_width(1), None)?;
     }
@@ -232,8 +347,7 @@ where
     }
     if let Some(p) = last(&ps.cmt) {
         chart.draw_series(std::iter::once(
-            EmptyElement::at(p)
-                + Rectangle::new([(-5, -5), (5, 5)], RGBColor(214, 39, 40).filled()),
+            EmptyElement::at(p) + Rectangle::new([(-5, -5), (5, 5)], RED.filled()),
         ))?;
     }
     if let Some(p) = first(&ps.cmt).or(first(&ps.acm)) {
@@ -258,52 +372,9 @@ pub(super) fn path_legend() -> Vec<(Mark, String)> {
         v.push((Mark::Dot(mode_color(m)), format!("CMT every 2 s, mode {m}")));
     }
     v.push((Mark::Start, "start".into()));
-    v.push((Mark::End(RGBColor(214, 39, 40), true), "CMT end".into()));
+    v.push((Mark::End(RED, true), "CMT end".into()));
     v.push((Mark::End(ACM_LINE, false), "ACM end".into()));
     v
-}
-
-pub(super) fn summary_cons<'a>(run: &'a Run, name: &str) -> Option<&'a Value> {
-    run.summary.as_ref()?.get("constraints")?.get(name)
-}
-
-pub(super) fn margin_text(run: &Run, c: &ConsInfo) -> String {
-    let s = summary_cons(run, &c.name);
-    let m = s
-        .and_then(|s| s.get("min_margin_rad"))
-        .and_then(|v| v.as_f64());
-    let ti = s
-        .and_then(|s| s.get("max_time_inside_s"))
-        .and_then(|v| v.as_f64());
-    let mut out = match m {
-        Some(m) => format!("min margin {:+.2} mrad", m * 1e3),
-        None => "min margin n/a".into(),
-    };
-    if c.max_time > 0.0 {
-        if let Some(ti) = ti {
-            out += &if ti <= c.max_time {
-                format!(
-                    "\ninside {} of {} s ({} s spare)",
-                    fmt_num(ti),
-                    fmt_num(c.max_time),
-                    fmt_num(c.max_time - ti)
-                )
-            } else {
-                format!(
-                    "\ninside {} s, over T = {} s",
-                    fmt_num(ti),
-                    fmt_num(c.max_time)
-                )
-            };
-        }
-    }
-    if let Some(d) = s
-        .and_then(|s| s.get("demoted_at_s"))
-        .and_then(|v| v.as_f64())
-    {
-        out += &format!("\ndemoted to DETECT at {} s", fmt_num(d));
-    }
-    out
 }
 
 #[cfg(test)]

@@ -22,7 +22,7 @@ pub fn register_fonts() {
 
 pub(super) const CMT_LINE: RGBColor = RGBColor(60, 120, 220);
 pub(super) const ACM_LINE: RGBColor = RGBColor(0, 0, 0);
-pub(super) const CONE_COLORS: [RGBColor; 10] = [
+const CONE_COLORS: [RGBColor; 10] = [
     RGBColor(148, 60, 189),
     RGBColor(140, 86, 45),
     RGBColor(0, 128, 128),
@@ -34,6 +34,8 @@ pub(super) const CONE_COLORS: [RGBColor; 10] = [
     RGBColor(23, 170, 190),
     RGBColor(170, 110, 160),
 ];
+/// The red of limits (cone edges, the ellipsoid surface, deadlines) and of CMT's end mark.
+pub(super) const RED: RGBColor = RGBColor(214, 39, 40);
 pub(super) const SHADE: RGBColor = RGBColor(235, 235, 245);
 
 pub(super) fn mode_color(m: &str) -> RGBColor {
