@@ -601,7 +601,6 @@ impl Recorder {
             }
         }
         let ctrl = Controller::try_from(tel.controller).unwrap_or(Controller::Rcs);
-        let set = self.info.limits.set(ctrl);
         let _ = write!(
             l,
             ",{},{},{},{},{},{},{}",
@@ -614,7 +613,6 @@ impl Recorder {
             gap as u8
         );
         writeln!(self.tel, "{l}").map_err(io_at(&self.tel_path))?;
-        let _ = set;
         if tel.cmd.flags & ipc_types::cmd_flags::LIMITS_TRANSIENT != 0 {
             // the ellipsoids shrank under CMT (controller switch, resize): physically unavoidable while
             // the rate is brought back inside; reported apart
@@ -685,15 +683,12 @@ impl Recorder {
         let (re, ae) = (Ellipsoid::new(set.rate), Ellipsoid::new(set.accel));
         let s = &mut t.cmd.state;
         let (mut r, mut w, a) = (rot(&s.q), v3(&s.w), v3(&s.a));
-        let mut a_eff = a;
         for _ in 0..(epoch.saturating_sub(t.header.epoch)).min(1 << 16) {
-            let (r2, w2, a2, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
+            let (r2, w2, _, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
             r = r2;
             w = w2;
-            a_eff = a2;
         }
         let (_, _, a_next, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
-        let _ = a_eff;
         s.q = quat(&r);
         s.w = arr(&w);
         s.a = arr(&a_next);
