@@ -510,7 +510,6 @@ impl Recorder {
         tel: &DetectTelemetry,
         plant: Option<&PlantState>,
         geos: &[Option<Geo>],
-        avoid_active: bool,
     ) -> std::io::Result<()> {
         self.last_tel = Some(*tel);
         // an avoidance cycle: a request released (every 16th cycle while engaged)
@@ -522,7 +521,7 @@ impl Recorder {
         {
             self.avoid_cycles += 1;
         }
-        self.write_row(tel, plant, geos, avoid_active, false)
+        self.write_row(tel, plant, geos, false)
     }
 
     fn write_row(
@@ -530,7 +529,6 @@ impl Recorder {
         tel: &DetectTelemetry,
         plant: Option<&PlantState>,
         geos: &[Option<Geo>],
-        avoid_active: bool,
         gap: bool,
     ) -> std::io::Result<()> {
         self.rows += 1;
@@ -646,7 +644,6 @@ impl Recorder {
         } else {
             self.legal_engaged_since = None;
         }
-        let _ = avoid_active;
         self.last_mode = mode;
         Ok(())
     }
@@ -697,7 +694,7 @@ impl Recorder {
         t.header = ipc_types::Header::new(epoch, t.header.seq);
         t.cmd.header = t.header;
         t.cmd.flags |= ipc_types::cmd_flags::INPUT_SUBSTITUTED;
-        self.write_row(&t, plant, &[], false, true)
+        self.write_row(&t, plant, &[], true)
     }
 
     /// Finish: flush files and write summary.json. Returns whether SPEC §8 properties held.
@@ -864,7 +861,7 @@ mod tests {
         let base = std::env::temp_dir().join(format!("cmt-rec-{}", std::process::id()));
         let dir = base.join("gap");
         let mut r = Recorder::create(&dir, info()).unwrap();
-        r.row(&pass_row(0), None, &[], false).unwrap();
+        r.row(&pass_row(0), None, &[]).unwrap();
         for k in 1..40 {
             r.gap_row(k, None).unwrap();
         }
@@ -875,7 +872,7 @@ mod tests {
         let mut r = Recorder::create(&dir, info()).unwrap();
         let mut t = pass_row(0);
         t.cmd.state.w[0] += 1e-9;
-        r.row(&t, None, &[], false).unwrap();
+        r.row(&t, None, &[]).unwrap();
         r.finish(&dir).unwrap();
         assert_eq!(mismatches(&dir), 1);
         let _ = std::fs::remove_dir_all(&base);
@@ -963,7 +960,7 @@ mod tests {
             if k % 17 == 5 {
                 r.gap_row(k, None).unwrap();
             } else {
-                r.row(&varied_row(k), None, &[], false).unwrap();
+                r.row(&varied_row(k), None, &[]).unwrap();
             }
             if (k + 1) % 8 == 0 {
                 r.checkpoint(dir).unwrap();

@@ -320,12 +320,7 @@ pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
             None => p.step_missing(k),
         });
         let g = geos(&sv.monitor.detect.table, &vectors);
-        rec.row(
-            &o.telemetry,
-            plant_state.as_ref(),
-            &g,
-            sv.monitor.detect.engaged(),
-        )?;
+        rec.row(&o.telemetry, plant_state.as_ref(), &g)?;
         for e in &o.events {
             rec.event(e)?;
         }

@@ -1611,7 +1611,7 @@ fn run_recorder(cfg: &RunConfig, sc: &Scenario, bus: &Bus) -> Result<(), Service
                     .get(&next)
                     .map(|v| crate::sim::geos(&table, v))
                     .unwrap_or([None; MAX_CONSTRAINTS]);
-                rec.row(&t, pl.get(&(next + 1)), &g, false).map_err(io)?;
+                rec.row(&t, pl.get(&(next + 1)), &g).map_err(io)?;
             } else if !have_t && lost {
                 rec.gap_row(next, pl.get(&(next + 1))).map_err(io)?;
             } else {
