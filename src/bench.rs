@@ -621,7 +621,7 @@ fn sim_speed(work: &Path, reps: usize) -> Result<Value, String> {
         let _ = std::fs::remove_dir_all(&out);
     }
     walls.sort_by(|a, b| a.total_cmp(b));
-    let med = walls[walls.len() / 2];
+    let med = crate::stats::percentile(&walls, 50.0).unwrap_or(f64::NAN);
     Ok(
         json!({"scenario": "table2", "simulated_s": sc.duration_s, "wall_s_median": med,
               "speedup_x": sc.duration_s / med, "runs": walls.len()}),

@@ -439,13 +439,7 @@ impl Digest {
 pub fn distribution(mut xs: Vec<f64>, edges: &[f64], unit: &str) -> Value {
     xs.sort_by(f64::total_cmp);
     let n = xs.len();
-    let pct = |p: f64| -> Value {
-        if n == 0 {
-            return Value::Null;
-        }
-        let k = ((p / 100.0) * n as f64).ceil() as usize;
-        json!(xs[k.clamp(1, n) - 1])
-    };
+    let pct = |p: f64| crate::stats::percentile(&xs, p).map_or(Value::Null, |x| json!(x));
     let mut counts = vec![0u64; edges.len() + 1];
     for x in &xs {
         let i = edges.partition_point(|e| e <= x);

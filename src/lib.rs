@@ -11,4 +11,5 @@ pub mod report;
 pub mod runs;
 pub mod scenario;
 pub mod sim;
+pub mod stats;
 pub mod testbed;

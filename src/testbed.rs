@@ -1336,16 +1336,6 @@ fn controller_of(c: &CmtCommand) -> Option<Controller> {
     Controller::try_from(c.controller).ok()
 }
 
-/// Percentiles of a sample (nearest rank).
-fn pct(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let i = ((p / 100.0) * v.len() as f64).ceil() as usize;
-    v[i.clamp(1, v.len()) - 1]
-}
-
 /// `timing.csv`'s header.
 const TIMING_HEADER: &str = "task,epoch,release_s,wake_latency_us,exec_us,response_us,deadline_miss,slip,start_us,out_us,inputs_dropped,input_late";
 
@@ -1678,7 +1668,11 @@ fn recorder_summary(cfg: &RunConfig, rec: &mut Recorder, totals: TimingTotals) {
     } = totals;
     for (i, name) in TASKS.iter().enumerate() {
         let [l, e, r] = &mut samples[i];
-        let summ = |v: &mut Vec<f64>| json!({"p50": pct(v, 50.0), "p99": pct(v, 99.0), "p999": pct(v, 99.9), "max": pct(v, 100.0)});
+        let summ = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            let p = |q: f64| crate::stats::percentile(v, q).unwrap_or(0.0);
+            json!({"p50": p(50.0), "p99": p(99.0), "p999": p(99.9), "max": p(100.0)})
+        };
         timing.insert(
             name.to_string(),
             json!({"cycles": l.len(), "wake_latency_us": summ(l), "exec_us": summ(e), "response_us": summ(r),
