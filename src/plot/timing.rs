@@ -1,4 +1,5 @@
-//! `timing.png` (`cmt run` only): per task, histograms of wake-up latency, execution and response.
+//! `timing.png` (`cmt run` only): per task, histograms of wake-up latency, execution and response;
+//! p50 and p99 by the crate's nearest-rank rule ([`crate::stats::percentile`]), as in summary.json.
 
 use plotters::prelude::*;
 use plotters::style::text_anchor;
@@ -7,14 +8,7 @@ use super::chart::{wide_picture, Area, Axis};
 use super::data::{Csv, Run};
 use super::style::{fmt_num, fmt_us, font, tick, CMT_LINE, RED};
 use super::{DynResult, Picture};
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((p / 100.0) * (sorted.len() - 1) as f64).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
-}
+use crate::stats::percentile;
 
 /// The task order of the picture (the order of the process table).
 const TASKS: [&str; 6] = ["detect", "avoid", "acm", "ivp", "plant", "recorder"];
@@ -122,10 +116,10 @@ fn histogram_cell(
 ) -> DynResult<()> {
     let (v, zeros) = samples(tm, task, col);
     let cap = format!("{task} {label}");
-    if v.is_empty() {
+    let (Some(p50), Some(p99)) = (percentile(&v, 50.0), percentile(&v, 99.0)) else {
         area.draw_text(&format!("{cap}: no samples"), &font(17), (40, 40))?;
         return Ok(());
-    }
+    };
     let (mn, mx) = (v[0], v[v.len() - 1]);
     let show_deadline = col == "response_us";
     let hi_x = if show_deadline {
@@ -136,8 +130,6 @@ fn histogram_cell(
     let lo_x = (mn / 1.5).max(0.01);
     let hist = LogHistogram::new(&v, lo_x, hi_x);
     let cmax = *hist.counts.iter().max().unwrap_or(&1) as f64;
-    let p50 = percentile(&v, 50.0);
-    let p99 = percentile(&v, 99.0);
     let zeros = if zeros > 0 {
         format!(" + {zeros} zero")
     } else {
