@@ -347,19 +347,8 @@ pub(super) enum Mark {
     Cross(RGBColor),
 }
 
-/// Legend entries at pixel `(x, y)` of a plain drawing area, one under another; returns the `y` below
-/// the last.
-pub(super) fn legend<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    x: i32,
-    y: i32,
-    entries: &[(Mark, String)],
-) -> DynResult<i32>
-where
-    DB::ErrorType: 'static,
-{
-    legend_sized(area, (x, y), entries, (17, 22, 30))
-}
+/// The legend's type size, the step between the lines of an entry and between entries (pixels).
+pub(super) const LEGEND_SIZE: (u32, i32, i32) = (17, 22, 30);
 
 /// Legend that fits the area's height: the normal size, else smaller type and spacing.
 pub(super) fn legend_fit<DB: DrawingBackend>(
@@ -377,7 +366,7 @@ where
         .map(|e| e.1.lines().count().max(1) as i32 - 1)
         .sum();
     let n = entries.len() as i32;
-    for (size, line, gap) in [(17, 22, 30), (15, 18, 25), (13, 15, 20)] {
+    for (size, line, gap) in [LEGEND_SIZE, (15, 18, 25), (13, 15, 20)] {
         if n * gap + lines * line <= avail {
             return legend_sized(area, (x, y), entries, (size, line, gap));
         }
@@ -385,8 +374,9 @@ where
     legend_sized(area, (x, y), entries, (12, 13, 17))
 }
 
-/// Legend with a font size, a line step within an entry and a step between entries (pixels).
-fn legend_sized<DB: DrawingBackend>(
+/// Legend entries at pixel `(x, y)` of a plain drawing area, one under another, in type of `size`
+/// pixels, lines of an entry `line_step` apart and entries `gap` apart; returns the `y` below the last.
+pub(super) fn legend_sized<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     (x, mut y): (i32, i32),
     entries: &[(Mark, String)],

@@ -5,8 +5,8 @@ use plotters::prelude::*;
 use plotters::style::text_anchor;
 
 use super::chart::{
-    draw_series, legend, max_finite, shade_intervals, wide_picture, Area, Axis, Mark, TimeChart,
-    TIME_HEADER,
+    draw_series, legend_sized, max_finite, shade_intervals, wide_picture, Area, Axis, Mark,
+    TimeChart, LEGEND_SIZE, TIME_HEADER,
 };
 use super::data::{Run, MODES};
 use super::style::{fmt_num, font, mode_color, tick, CMT_LINE, SHADE};
@@ -99,8 +99,8 @@ fn mode_legend(area: &Area, run: &Run) -> DynResult<()> {
     ent.push((Mark::Band(SHADE), "avoidance engaged (shaded)".into()));
     let mut x = 100;
     for e in &ent {
-        legend(area, x, 25, std::slice::from_ref(e))?;
-        let tw = area.estimate_text_size(&e.1, &font(17))?.0 as i32;
+        legend_sized(area, (x, 25), std::slice::from_ref(e), LEGEND_SIZE)?;
+        let tw = area.estimate_text_size(&e.1, &font(LEGEND_SIZE.0))?.0 as i32;
         x += 52 + tw + 30;
     }
     Ok(())
