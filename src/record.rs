@@ -536,7 +536,6 @@ impl Recorder {
         tel: &DetectTelemetry,
         plant: Option<&PlantState>,
         geos: &[Option<Geo>],
-        avoid_active: bool,
     ) -> std::io::Result<()> {
         self.last_tel = Some(*tel);
         // an avoidance cycle: a request released (every 16th cycle while engaged)
@@ -548,7 +547,7 @@ impl Recorder {
         {
             self.avoid_cycles += 1;
         }
-        self.write_row(tel, plant, geos, avoid_active, false)
+        self.write_row(tel, plant, geos, false)
     }
 
     fn write_row(
@@ -556,7 +555,6 @@ impl Recorder {
         tel: &DetectTelemetry,
         plant: Option<&PlantState>,
         geos: &[Option<Geo>],
-        avoid_active: bool,
         gap: bool,
     ) -> std::io::Result<()> {
         self.rows += 1;
@@ -627,7 +625,6 @@ impl Recorder {
             }
         }
         let ctrl = Controller::try_from(tel.controller).unwrap_or(Controller::Rcs);
-        let set = self.info.limits.set(ctrl);
         let _ = write!(
             l,
             ",{},{},{},{},{},{},{}",
@@ -659,7 +656,6 @@ impl Recorder {
             self.tel.flush().map_err(io_at(&self.tel_path))?;
             self.flushed = std::time::Instant::now();
         }
-        let _ = set;
         if tel.cmd.flags & ipc_types::cmd_flags::LIMITS_TRANSIENT != 0 {
             // the ellipsoids shrank under CMT (controller switch, resize): physically unavoidable while
             // the rate is brought back inside; reported apart
@@ -693,7 +689,6 @@ impl Recorder {
         } else {
             self.legal_engaged_since = None;
         }
-        let _ = avoid_active;
         self.last_mode = mode;
         Ok(())
     }
@@ -730,15 +725,12 @@ impl Recorder {
         let (re, ae) = (Ellipsoid::new(set.rate), Ellipsoid::new(set.accel));
         let s = &mut t.cmd.state;
         let (mut r, mut w, a) = (rot(&s.q), v3(&s.w), v3(&s.a));
-        let mut a_eff = a;
         for _ in 0..(epoch.saturating_sub(t.header.epoch)).min(1 << 16) {
-            let (r2, w2, a2, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
+            let (r2, w2, _, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
             r = r2;
             w = w2;
-            a_eff = a2;
         }
         let (_, _, a_next, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
-        let _ = a_eff;
         s.q = quat(&r);
         s.w = arr(&w);
         s.a = arr(&a_next);
@@ -747,7 +739,7 @@ impl Recorder {
         t.header = ipc_types::Header::new(epoch, t.header.seq);
         t.cmd.header = t.header;
         t.cmd.flags |= ipc_types::cmd_flags::INPUT_SUBSTITUTED;
-        self.write_row(&t, plant, &[], false, true)
+        self.write_row(&t, plant, &[], true)
     }
 
     /// Finish: flush files and write summary.json. Returns whether SPEC §8 properties held.
@@ -919,7 +911,7 @@ mod tests {
         let base = std::env::temp_dir().join(format!("cmt-rec-{}", std::process::id()));
         let dir = base.join("gap");
         let mut r = Recorder::create(&dir, info()).unwrap();
-        r.row(&pass_row(0), None, &[], false).unwrap();
+        r.row(&pass_row(0), None, &[]).unwrap();
         for k in 1..40 {
             r.gap_row(k, None).unwrap();
         }
@@ -930,7 +922,7 @@ mod tests {
         let mut r = Recorder::create(&dir, info()).unwrap();
         let mut t = pass_row(0);
         t.cmd.state.w[0] += 1e-9;
-        r.row(&t, None, &[], false).unwrap();
+        r.row(&t, None, &[]).unwrap();
         r.finish(&dir).unwrap();
         assert_eq!(mismatches(&dir), 1);
         let _ = std::fs::remove_dir_all(&base);
@@ -1018,7 +1010,7 @@ mod tests {
             if k % 17 == 5 {
                 r.gap_row(k, None).unwrap();
             } else {
-                r.row(&varied_row(k), None, &[], false).unwrap();
+                r.row(&varied_row(k), None, &[]).unwrap();
             }
             if (k + 1) % 8 == 0 {
                 r.checkpoint(dir).unwrap();
