@@ -609,6 +609,30 @@ fn compute(reps: usize) -> Value {
     Value::Array(rows)
 }
 
+/// The avoidance cycle with the global route (SPEC §5 plus docs/DESIGN.md "The global route"): the
+/// requests of `cmt_core::workload::route_requests` by what the route did, each the minimum of
+/// repeated runs; against the 2 s period.
+fn route_compute(reps: usize) -> Value {
+    use cmt_core::workload::{route_requests, ROUTE_KINDS};
+    let mut out = serde_json::Map::new();
+    for (kind, reqs) in ROUTE_KINDS.into_iter().zip(route_requests()) {
+        let mut h = hist();
+        for r in &reqs {
+            let ns = min_ns(
+                &mut || {
+                    std::hint::black_box(cmt_core::avoid::avoid(std::hint::black_box(r), 1));
+                },
+                reps,
+            );
+            record(&mut h, ns);
+        }
+        let mut p = pcts(&h);
+        p["max_of_period"] = json!(h.max() as f64 / 1e9 / ipc_types::AVOID_PERIOD_S);
+        out.insert(kind.into(), p);
+    }
+    Value::Object(out)
+}
+
 fn sim_speed(work: &Path, reps: usize) -> Result<Value, String> {
     let p = work.join("table2.toml");
     std::fs::write(&p, TABLE2).map_err(|e| e.to_string())?;
@@ -707,6 +731,8 @@ pub fn main(o: &BenchOpts) -> Result<Value, String> {
     // 3. compute, sim speed, max speed
     say("compute: detection and avoidance cycles vs constraints");
     let comp = compute(plan.reps);
+    say("compute: avoidance cycles with the global route");
+    let route = route_compute(plan.reps);
     say("cmt sim speed (table2)");
     let simv = sim_speed(&work, plan.sim_reps)?;
     say("cmt run: highest --speed without a miss");
@@ -771,6 +797,7 @@ pub fn main(o: &BenchOpts) -> Result<Value, String> {
             "avoid_cycle_10_constraints_max_us": row10["avoid_cycle_us"]["max"],
             "avoid_worst_case_10_constraints_us": row10["avoid_worst_case_us"],
             "by_constraints": comp,
+            "avoid_route_us": route,
         },
         "sim": simv,
         "run": speed,
@@ -1003,6 +1030,14 @@ fn report(j: &Value) -> String {
             .unwrap_or(u64::MAX);
     let sx = j["sim"]["speedup_x"].as_f64().unwrap_or(0.0);
     let rx = j["run"]["max_speed_no_miss"].as_f64().unwrap_or(0.0);
+    // the slowest avoidance cycle with the global route, whatever the route did in it
+    let route_max = j["compute"]["avoid_route_us"]
+        .as_object()
+        .map_or(f64::INFINITY, |m| {
+            m.values()
+                .map(|a| a["max"].as_f64().unwrap_or(f64::INFINITY))
+                .fold(0.0, f64::max)
+        });
     for (t, v, ok) in [
         (
             "ACM → controller p99 ≤ 2.5 × raw event hop p99",
@@ -1018,6 +1053,11 @@ fn report(j: &Value) -> String {
             "avoidance cycle, 10 constraints ≤ 1 ms (p50)",
             format!("{a10:.0} µs"),
             a10 <= 1000.0,
+        ),
+        (
+            "avoidance cycle with the global route ≤ 100 ms (max; 5 % of the period)",
+            format!("{:.1} ms", route_max / 1e3),
+            route_max <= 100_000.0,
         ),
         (
             "detection response p99 ≤ 300 µs under load, SCHED_FIFO",
@@ -1143,6 +1183,19 @@ fn report(j: &Value) -> String {
             us(&a["max"]),
             us(&r["avoid_worst_case_us"])
         ));
+    }
+    s.push_str("\nAvoidance cycles with the global route (`cmt_core::workload::route_requests`: an overlapping pair across ACM's slew, a ring round ACM's goal):\n\n| what the route did | cycles | p50 / p99 / max µs | max / 2 s period |\n|---|---|---|---|\n");
+    if let Some(m) = j["compute"]["avoid_route_us"].as_object() {
+        for (kind, a) in m {
+            s.push_str(&format!(
+                "| {kind} | {} | {} / {} / {} | {:.2e} |\n",
+                a["n"],
+                us(&a["p50"]),
+                us(&a["p99"]),
+                us(&a["max"]),
+                a["max_of_period"].as_f64().unwrap_or(f64::NAN)
+            ));
+        }
     }
     s.push_str(&format!(
         "\n`cmt sim` on Table 2 ({} simulated s): {:.3} s wall (median of {}), {:.0} × real time.\n\n",

@@ -64,6 +64,15 @@ fn quick_bench_writes_a_well_formed_report() {
         rows[10]["detect_cycle_us"]["p50"].as_f64().unwrap()
             >= rows[0]["detect_cycle_us"]["p50"].as_f64().unwrap()
     );
+    // the avoidance cycle with the global route: every kind of route cycle measured, and the
+    // slowest well inside the 2 s period (a search is bounded by its work budget)
+    for kind in ["plan", "no_route", "follow"] {
+        let a = &j["compute"]["avoid_route_us"][kind];
+        assert!(a["n"].as_u64().unwrap_or(0) >= 1, "no {kind} cycle: {a}");
+        let (p50, max) = (a["p50"].as_f64().unwrap(), a["max"].as_f64().unwrap());
+        assert!(0.0 < p50 && p50 <= max, "{kind}: {a}");
+        assert!(a["max_of_period"].as_f64().unwrap() < 0.05, "{kind}: {a}");
+    }
     assert!(num(&j, "sim.speedup_x") > 1.0);
     let ms = num(&j, "run.max_speed_no_miss");
     assert!(ms == 0.0 || ms >= 20.0, "max speed {ms}");

@@ -50,8 +50,8 @@ use cmt_core::avoid::avoid;
 use cmt_core::avoid::follow::{PLAN_BUDGET, ROUTE_CLEARANCE};
 use cmt_core::route::{search_level, Budget, Cone, LevelOutcome, Space};
 use cmt_core::workload::{
-    all_candidates_request, cases, classify, record, route_workloads, timed_lens, ConstRate, Snap,
-    NS,
+    all_candidates_request, cases, classify, record, route_requests, timed_lens, ConstRate, Snap,
+    NS, ROUTE_KINDS,
 };
 use cmt_math::exp_rot;
 use cmt_math::{Rot, Vec3};
@@ -59,7 +59,7 @@ use criterion::measurement::WallTime;
 use criterion::{
     criterion_group, criterion_main, BatchSize, BenchmarkGroup, BenchmarkId, Criterion,
 };
-use ipc_types::{AvoidRequest, RouteEvent, RouteStatus};
+use ipc_types::AvoidRequest;
 
 // ---------------------------------------------------------------------------------------------------
 
@@ -254,29 +254,13 @@ fn benches(c: &mut Criterion) {
     g.finish();
 }
 
-/// The avoidance cycles of the route workloads ([`route_workloads`]), by what the route did in them:
+/// The avoidance cycles of the route workloads (`workload::route_requests`), by what the route did in them:
 /// `plan` (a route planned, re-planned or extended), `no_route` (the planner's proof that none
 /// exists), `follow` (a planned route followed, nothing planned). Percentiles over the captured
 /// requests of each kind (minimum of 21 runs each), then each kind round-robin.
 fn avoid_route(c: &mut Criterion) {
-    let mut kinds: Vec<(&str, Vec<AvoidRequest>)> = vec![
-        ("plan", Vec::new()),
-        ("no_route", Vec::new()),
-        ("follow", Vec::new()),
-    ];
-    for (name, world, entries, acm, cycles) in route_workloads() {
-        for r in record(&world, &entries, &acm, cycles).requests {
-            let route = avoid(&r, 1).route;
-            let k = match RouteEvent::try_from(route.event) {
-                Ok(RouteEvent::Planned | RouteEvent::Stall) => 0,
-                Ok(RouteEvent::NoRoute) => 1,
-                _ if route.status == RouteStatus::Planned.code() => 2,
-                _ => continue,
-            };
-            kinds[k].1.push(r);
-        }
-        eprintln!("route workload {name}: recorded");
-    }
+    let kinds: Vec<(&str, Vec<AvoidRequest>)> =
+        ROUTE_KINDS.into_iter().zip(route_requests()).collect();
     let mut g = c.benchmark_group("avoid_route");
     for (kind, reqs) in &kinds {
         assert!(!reqs.is_empty(), "no {kind} request in the route workloads");

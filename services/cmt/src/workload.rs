@@ -353,6 +353,30 @@ pub struct Trace {
     pub requests: Vec<AvoidRequest>,
 }
 
+/// What the global route did in an avoidance cycle of the route workloads: a route planned,
+/// re-planned or extended (a stall's re-plan included); the planner's proof that none exists; a
+/// planned route followed with nothing planned.
+pub const ROUTE_KINDS: [&str; 3] = ["plan", "no_route", "follow"];
+
+/// The avoidance requests of [`route_workloads`], by [`ROUTE_KINDS`] (what the route did when each
+/// was answered); cycles with no route planned and none proved absent are left out.
+pub fn route_requests() -> [Vec<AvoidRequest>; 3] {
+    let mut kinds: [Vec<AvoidRequest>; 3] = Default::default();
+    for (_, world, entries, acm, cycles) in route_workloads() {
+        for r in record(&world, &entries, &acm, cycles).requests {
+            let route = avoid(&r, 1).route;
+            let k = match RouteEvent::try_from(route.event) {
+                Ok(RouteEvent::Planned | RouteEvent::Stall) => 0,
+                Ok(RouteEvent::NoRoute) => 1,
+                _ if route.status == RouteStatus::Planned.code() => 2,
+                _ => continue,
+            };
+            kinds[k].push(r);
+        }
+    }
+    kinds
+}
+
 pub const MAX_SNAPS: usize = 1024;
 
 /// Run detection and avoidance lock-step exactly as `Monitor::step` does, recording snapshots.
