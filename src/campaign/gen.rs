@@ -10,7 +10,7 @@
 //! outputs. Trigonometry comes from the platform's libm, so bit-identical scenario files are promised on
 //! one platform; the saved scenario files themselves reproduce a case anywhere.
 //!
-//! # What is dispersed ([`DISPERSION`] = `paper-like/1`)
+//! # What is dispersed ([`DISPERSION`] = `paper-like/2`)
 //! A case picks a **family** (weights in [`FAMILY_WEIGHTS`]) modelled on the geometries of the paper
 //! (SPEC §6), then draws geometry until the case is legal (at most [`MAX_ATTEMPTS`] draws):
 //!
@@ -20,6 +20,7 @@
 //! | `single` | SPEC §6: one cone (Θ 10–50°, hard or timed T 20–120 s, R 0.2–3 s/s) crossed by the slewed boresight (60 %), with the goal inside it ("park", 25 %), or just missed (15 %) |
 //! | `overlap` | Table 2: two overlapping hard cones on one body vector across its path, a timed cone on a second body vector (80 %), sometimes a Sun cone elsewhere |
 //! | `shared` | Tables 4/6: one (Sun-like) inertial vector with two wide cones (Θ 45–95° and 5–30° wider) on two body vectors 25–60° apart; the wider one timed in half the cases |
+//! | `stall` | the geometries a local law stalls in, across the first slew of body vector B1: two or three overlapping hard cones; a hard cone overlapping a timed one; a ring of 4–6 small cones, closed or with a gap, round a point of the path or ACM's goal; a narrow corridor between two cones; then more cones near the path, 3–5 in all (docs/CAMPAIGN.md) |
 //! | `random` | 1–4 cones on 1–3 body vectors and 1–4 inertial vectors (a `SUN` among them in 60 %), each placed near the path (65 %) or anywhere; 30 % timed; 10 % DETECT or OFF; DROP in 30 %; one or two slews |
 //!
 //! Common to the generated families: controller RWA in 35 % of the cases (else RCS), the base's two
