@@ -1441,7 +1441,19 @@ impl Detection {
         d.fallback = bit(1);
         d.coasting = bit(9);
         d.out = bit(2).then_some(cp.out);
-        d.next = bit(3).then(|| (rot(&cp.next_q), v3(&cp.next_w)));
+        d.next = if bit(3) {
+            // exactly as checkpointed: renormalising moves the last bit of some quaternions
+            let r = cmt_math::rot_exact(&cp.next_q).ok_or_else(|| {
+                format!("checkpoint next_q {:?} is not a unit quaternion", cp.next_q)
+            })?;
+            let w = v3(&cp.next_w);
+            if !w.iter().all(|x| x.is_finite()) {
+                return Err(format!("checkpoint next_w {:?} is not finite", cp.next_w));
+            }
+            Some((r, w))
+        } else {
+            None
+        };
         d.a_cmd = v3(&cp.a_cmd);
         d.pending = bit(4).then_some(cp.pending);
         d.dyn_reported = bit(5);

@@ -94,6 +94,31 @@ fn restored_detection_continues_identically() {
     assert_eq!(xa, xb);
 }
 
+/// Restoring is exact: at every cycle of an engagement, the checkpoint of the restored detection equals
+/// the checkpoint it was restored from, bit for bit (the predicted state's attitude was renormalised on
+/// the way in, which moves the last bit of some quaternions: a restarted process then drifted from the
+/// one it replaced).
+#[test]
+fn a_checkpoint_restores_bit_for_bit() {
+    let (world, acm, mut a) = setup();
+    let mut pa = None;
+    drive(&mut a, &world, &acm, 0..8 * 90, &mut pa);
+    assert!(a.engaged());
+    for k in 8 * 90..8 * 200 {
+        drive(&mut a, &world, &acm, k..k + 1, &mut pa);
+        let cp = a.checkpoint();
+        let back = Detection::restore(&cp, acm.at(0).state)
+            .unwrap()
+            .checkpoint();
+        assert!(
+            back == cp,
+            "epoch {k}: {:?} restored as {:?}",
+            cp.next_q,
+            back.next_q
+        );
+    }
+}
+
 #[test]
 fn skipped_cycles_keep_the_commanded_path() {
     let (world, acm, mut a) = setup();
@@ -125,6 +150,12 @@ fn corrupt_checkpoint_is_refused() {
     assert!(Detection::restore(&cp, acm.at(0).state).is_err());
     let mut cp = a.checkpoint();
     cp.out.q = [f64::NAN; 4];
+    assert!(Detection::restore(&cp, acm.at(0).state).is_err());
+    // engaged: the predicted state is checkpointed, and must be a unit quaternion
+    drive(&mut a, &world, &acm, 100..8 * 90, &mut pa);
+    let mut cp = a.checkpoint();
+    assert!(Detection::restore(&cp, acm.at(0).state).is_ok());
+    cp.next_q = [0.0, 0.0, 2.0, 0.0];
     assert!(Detection::restore(&cp, acm.at(0).state).is_err());
 }
 

@@ -15,6 +15,15 @@ pub fn rot(q: &[f64; 4]) -> Rot {
     UnitQuaternion::from_quaternion(Quaternion::new(q[3], q[0], q[1], q[2]))
 }
 
+/// Message quaternion → body-to-inertial rotation as it is, not renormalised: the inverse of [`quat`]
+/// bit for bit, for a quaternion that came from a [`Rot`] (a checkpoint's). `None` unless it is finite
+/// and of unit norm within 1e-9.
+pub fn rot_exact(q: &[f64; 4]) -> Option<Rot> {
+    let q = Quaternion::new(q[3], q[0], q[1], q[2]);
+    let n = q.norm();
+    (n.is_finite() && (n - 1.0).abs() <= 1e-9).then(|| UnitQuaternion::new_unchecked(q))
+}
+
 /// Body-to-inertial rotation → message quaternion. No sign canonicalisation: a propagated path stays
 /// continuous.
 pub fn quat(r: &Rot) -> [f64; 4] {
