@@ -386,8 +386,15 @@ fn fixed_campaign_findings_hold() {
         "case-007353",
         "case-008178",
         "p2-case-000457",
+        "p2-case-002012",
         "p2-case-004528",
+        "p2-case-005619",
+        "p2-case-006932",
+        "p2-case-008333",
+        "p2-case-008425",
+        "p2-case-008690",
         "p2-case-009154",
+        "p2-case-009259",
     ] {
         let path = root()
             .join("tests/data/campaign_findings")
@@ -404,7 +411,17 @@ fn fixed_campaign_findings_hold() {
             assert_eq!(c["violated"], false, "{case}: {name} violated");
         }
         // the liveness findings (SPEC §8.5): stalls in a cusp that never (or too late) rejoined ACM
-        if ["case-000004", "case-003477", "p2-case-004528"].contains(&case) {
+        if [
+            "case-000004",
+            "case-003477",
+            "p2-case-004528",
+            "p2-case-005619",
+            "p2-case-008425",
+            "p2-case-008690",
+            "p2-case-009259",
+        ]
+        .contains(&case)
+        {
             assert!(
                 s["rejoin_time_s"].is_f64(),
                 "{case}: did not rejoin ACM by the end of the run"

@@ -7,7 +7,9 @@
 //! ([`Lattice`]: node `v` is the attitude `goal · exp(v)`, `|v| ≤ π` plus a thin shell, the boundary
 //! wrapped to its antipode), coarse to fine ([`LEVELS`]: spacings π/8 to π/64), by bidirectional
 //! weighted A* ([`search_level`]: one search from each end, expanded in turn, each with the geodesic
-//! distance to the other end as heuristic). A node is free when every cone is at least the route
+//! distance to the other end as heuristic). Once a level finds a path, the finer ones are searched
+//! too while the budget lasts, and the shortest route kept: a coarse lattice finds a way round early
+//! but zigzags, or goes round where a finer one passes between the cones. A node is free when every cone is at least the route
 //! clearance `c` away; an edge of length `L` (the lattice step, an upper bound of its attitude angle)
 //! joins two free nodes whose clearances `c_a`, `c_b` satisfy `(c_a + c_b − L)/2 ≥ c` — every point
 //! of the eigen-axis arc between them is then at least `c` from every cone, because a separation
@@ -564,9 +566,12 @@ impl Space {
 }
 
 /// Plan a route from `start` to `goal` with clearance `c` ([module docs](self)): the direct leg, else
-/// each lattice level in turn, coarse to fine, until one finds a path, which is then string-pulled.
-/// After the first level that exhausts its nodes, the cones of `proof` (the hard ones) are tried for
-/// a proof that no route exists ([`Space::no_route`]), which ends the search.
+/// each lattice level in turn, coarse to fine, each path found string-pulled; from the first level
+/// that finds one on, every finer level is searched too, and the shortest route is kept (a level that
+/// runs out of budget or finds nothing then ends the search: the route found stands, anytime).
+/// Before any route is found, after the first level that exhausts its nodes, the cones of `proof`
+/// (the hard ones) are tried for a proof that no route exists ([`Space::no_route`]), which ends the
+/// search.
 pub fn find(
     space: &Space,
     proof: Option<&Space>,
@@ -588,13 +593,18 @@ pub fn find(
     }
     let mut exhausted = true;
     let mut proof = proof;
+    let mut best: Option<Box<Found>> = None;
     for (level, &div) in LEVELS.iter().enumerate() {
         match search_level(space, start, goal, div, c, budget) {
             LevelOutcome::Found(path) => {
                 let mut f = pull(space, start, goal, &path, c, budget);
                 f.level = Some(level);
-                return Search::Found(Box::new(f));
+                if best.as_ref().is_none_or(|b| shorter(&f, b)) {
+                    best = Some(Box::new(f));
+                }
             }
+            // a route found on a coarser level stands: a finer level may only shorten it
+            _ if best.is_some() => break,
             LevelOutcome::Exhausted => {
                 if let Some(p) = proof.take() {
                     let mut work = 0;
@@ -611,11 +621,19 @@ pub fn find(
             }
         }
     }
-    if exhausted {
+    if let Some(f) = best {
+        Search::Found(f)
+    } else if exhausted {
         Search::Exhausted
     } else {
         Search::OutOfBudget
     }
+}
+
+/// Is route `a` better than `b`? A complete route beats a partial one (which ends at a waypoint that
+/// does not see the goal); otherwise the shorter wins.
+fn shorter(a: &Found, b: &Found) -> bool {
+    (a.partial, a.length) < (b.partial, b.length)
 }
 
 /// String pulling: from each chosen point, the farthest point of the lattice path (the goal first)
@@ -930,6 +948,48 @@ mod tests {
         );
     }
 
+    #[test]
+    fn a_finer_lattice_shortens_the_route_a_coarse_one_found() {
+        // a wall of overlapping 5.7° cones on the meridian through x, from 8.6° to 80° of elevation
+        // above and below the equator: a 17° gap at the equator, open round the poles
+        let mut wall = Vec::new();
+        for k in 0..9 {
+            let e = 0.25 + 0.15 * k as f64;
+            for sign in [1.0, -1.0] {
+                wall.push(Cone {
+                    c: unit([e.cos(), 0.0, sign * e.sin()]),
+                    b: Vec3::x(),
+                    half: 0.1,
+                });
+            }
+        }
+        let space = Space::new(&wall);
+        // 25° up on either side, out of each other's sight (a great circle between them crosses the
+        // meridian higher up, through the wall)
+        let (ce, se) = (0.4363f64.cos(), 0.4363f64.sin());
+        let start = pointing(&unit([ce * 0.94, -ce * 0.34, se]));
+        let goal = pointing(&unit([ce * 0.94, ce * 0.34, se]));
+        let mut budget = Budget::new(40_000);
+        let Search::Found(f) = find(&space, Some(&space), &start, &goal, 0.01, &mut budget) else {
+            panic!("no route through the gap");
+        };
+        // the coarsest lattice finds a way through the gap too, zigzagging in its 22.5° steps
+        let mut b = Budget::new(40_000);
+        let LevelOutcome::Found(path) =
+            search_level(&space, &start, &goal, LEVELS[0], 0.01, &mut b)
+        else {
+            panic!("the coarsest lattice finds no way");
+        };
+        let coarse = pull(&space, &start, &goal, &path, 0.01, &mut b);
+        assert!(
+            f.length < 0.8 * coarse.length && f.length < 1.1,
+            "{} rad on level {:?}, the coarsest {} rad",
+            f.length,
+            f.level,
+            coarse.length
+        );
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
 
@@ -1018,9 +1078,12 @@ mod tests {
         assert!(matches!(a, Search::Found(_)), "{a:?}");
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
         assert_eq!(ua, ub);
-        let (x, _) = run(ua / 2);
-        let (y, _) = run(ua / 2);
-        assert_eq!(x, Search::OutOfBudget);
-        assert_eq!(format!("{x:?}"), format!("{y:?}"));
+        // cut short, the same point: a coarser level's route stands (anytime), or nothing yet
+        for limit in [1, ua / 4, ua / 2] {
+            let (x, _) = run(limit);
+            let (y, _) = run(limit);
+            assert_eq!(format!("{x:?}"), format!("{y:?}"));
+        }
+        assert_eq!(run(1).0, Search::OutOfBudget);
     }
 }

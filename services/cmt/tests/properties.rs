@@ -514,13 +514,17 @@ impl Case {
 // running and checking
 
 fn run_case(case: &Case, extra: Option<&Extra>) -> (Run, Vec<Option<usize>>) {
+    run_case_with(case, extra, params())
+}
+
+fn run_case_with(case: &Case, extra: Option<&Extra>, p: CmtParams) -> (Run, Vec<Option<usize>>) {
     let acm = case.acm();
     let (es, meta) = case.entries(extra);
     let r = run(
         &case.world(extra),
         &es,
         limits(case.ctrl),
-        params(),
+        p,
         &|k| acm.at(k),
         case.cycles,
     );
@@ -983,11 +987,21 @@ fn p6_detect_and_off_never_change_the_output() {
 
 /// Properties 1–4 on one generated case, optionally reduced to the cones `keep`.
 fn replay(seed: u64, class: Class, keep: Option<&[usize]>) -> Result<Stats, String> {
+    replay_with(seed, class, keep, params())
+}
+
+/// [`replay`] with the given parameters.
+fn replay_with(
+    seed: u64,
+    class: Class,
+    keep: Option<&[usize]>,
+    p: CmtParams,
+) -> Result<Stats, String> {
     let mut case = Case::generate(seed, class);
     if let Some(k) = keep {
         case = case.only(k);
     }
-    let (run, meta) = run_case(&case, None);
+    let (run, meta) = run_case_with(&case, None, p);
     let mut s = Stats::new();
     check_run(&case, &run, &meta, &mut s).map(|_| s)
 }
@@ -1013,11 +1027,20 @@ fn regression_far_cone_not_named_imminent() {
 /// Fixed: the timed exit-time estimate counted on the whole rate ellipsoid along λ, but an escape along
 /// λ keeps the rate's component perpendicular to λ (here it held the rate on the ellipsoid, flag
 /// RATE_CLIPPED): one rotating timed cone (T = 73.4 s), left at half the assumed rate, 2.5 s over T.
+/// The global route goes round the cone (a route round it is not much longer than one through it), so
+/// the exit is replayed with the local laws alone, which enter the cone as they did.
 #[test]
 fn regression_timed_exit_rate_left_by_perpendicular_rate() {
-    let s = replay(6_513_715_474_241_583_145, Class::Single, None).unwrap();
+    let seed = 6_513_715_474_241_583_145;
+    let local = CmtParams {
+        route_planner: 0.0,
+        ..params()
+    };
+    let s = replay_with(seed, Class::Single, None, local).unwrap();
     assert_eq!(s.engaged, 1);
-    assert!(s.timed_entered == 1 && s.max_timed_ratio < 1.0);
+    assert!(s.timed_entered == 1 && s.max_timed_ratio < 1.0, "{s:?}");
+    let s = replay(seed, Class::Single, None).unwrap();
+    assert!(s.max_timed_ratio < 1.0, "{s:?}");
 }
 
 /// Was a known failure (1 in 11 000 single-cone cases): one hard cone (46.5°), ACM decelerating toward
