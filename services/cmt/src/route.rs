@@ -538,7 +538,8 @@ pub enum Search {
     OutOfBudget,
 }
 
-/// Most cells [`separated`] may visit (more than its grid has: the proof always ends).
+/// Most cells [`separated`] may visit on its first (1°) grid (more than that grid has: that part of the
+/// proof always ends); the finer grids have [`REFINE_BUDGET`].
 pub const PROOF_BUDGET: u64 = 200_000;
 
 impl Space {
@@ -703,32 +704,93 @@ fn pull(
     }
 }
 
-/// Rows of the sphere grid of [`separated`] (1° cells).
-pub const SPHERE_ROWS: usize = 180;
+/// Rows of the sphere grids of [`separated`], coarse to fine: 1°, 0.5°, 0.25° cells.
+pub const SPHERE_ROWS: [usize; 3] = [180, 360, 720];
 
 /// Does a body vector, kept out of `cones` (all on that body vector; celestial directions inertial),
-/// provably fail to get from inertial direction `from` to `to`? Decided on a latitude–longitude grid
-/// of [`SPHERE_ROWS`] × 2·[`SPHERE_ROWS`] cells that over-approximates the free directions: a cell
+/// provably fail to get from inertial direction `from` to `to`? Decided on the grids of
+/// [`SPHERE_ROWS`] in turn, coarse to fine, until one separates them ([`separated_on`]): a cell
+/// counts as blocked only when all of it is inside one cone, so where overlapping cones wall a region
+/// in, the cells straddling their overlap stay open on a coarse grid, and a finer one closes the wall.
+/// The first grid may visit what `budget` allows, the finer ones together [`REFINE_BUDGET`] cells more
+/// (counted in `budget.used` too). `Some(false)`: connected on every grid; `None`: a budget ran out,
+/// or `from` lies in a blocked cell.
+///
+/// A finer grid can only help where the first one connects the ends through cells that cones cover in
+/// part: when the cells wholly outside every cone connect them too (the ends' own cells admitted), a
+/// free path is all but certain and the finer grids are not searched.
+pub fn separated(cones: &[Cone], from: &Vec3, to: &Vec3, budget: &mut Budget) -> Option<bool> {
+    let [first, finer @ ..] = SPHERE_ROWS;
+    let grid = SphereGrid::new(first);
+    match separated_on(&grid, cones, from, to, Cells::Covered, budget) {
+        Some(false) => {}
+        other => return other,
+    }
+    if separated_on(&grid, cones, from, to, Cells::Clear, budget) == Some(false) {
+        return Some(false);
+    }
+    let mut refine = Budget::new(REFINE_BUDGET);
+    let mut out = Some(false);
+    for rows in finer {
+        let grid = SphereGrid::new(rows);
+        out = separated_on(&grid, cones, from, to, Cells::Covered, &mut refine);
+        if out != Some(false) {
+            break;
+        }
+    }
+    budget.used += refine.used;
+    out
+}
+
+/// Which cells [`separated_on`] counts as blocked.
+#[derive(Clone, Copy, PartialEq)]
+enum Cells {
+    /// Only those wholly inside one cone (the over-approximation of the free directions: a proof).
+    Covered,
+    /// Every one a cone reaches into, but the ends' own cells (an under-approximation: no proof).
+    Clear,
+}
+
+/// Cells the finer grids of [`separated`] may visit together: a wall of overlapping cones round a
+/// region some 20° across is closed on the 0.25° grid within it (each end's side is explored in turn).
+pub const REFINE_BUDGET: u64 = 40_000;
+
+/// [`separated`] on one latitude–longitude grid of `rows` × 2·`rows` cells that over-approximates the free directions: a cell
 /// counts as blocked only when its centre is deeper inside some cone than the cell's radius, so every
 /// free direction lies in an unblocked cell, and cells touching at a side, a corner or a pole are
 /// neighbours, so a continuous free path crosses only unblocked neighbouring cells. If the cells of
 /// `from` and `to` are not connected, no path exists: `Some(true)`. `Some(false)`: connected on the
 /// grid (no proof either way); `None`: the budget ran out, or `from` lies in a blocked cell. Searched
 /// from both ends in turn, so a small enclosed region is proved after exploring only itself.
-pub fn separated(cones: &[Cone], from: &Vec3, to: &Vec3, budget: &mut Budget) -> Option<bool> {
-    let grid = SphereGrid::new(SPHERE_ROWS);
+fn separated_on(
+    grid: &SphereGrid,
+    cones: &[Cone],
+    from: &Vec3,
+    to: &Vec3,
+    cells: Cells,
+    budget: &mut Budget,
+) -> Option<bool> {
     let n = grid.len();
     // 0 unknown, 1 free, 2 blocked
     let mut state = vec![0u8; n];
+    let (a, b) = (grid.index(from), grid.index(to));
+    if cells == Cells::Clear {
+        (state[a], state[b]) = (1, 1);
+    }
     let free = |i: usize, state: &mut Vec<u8>| -> bool {
         if state[i] == 0 {
             let (p, r) = grid.cell(i);
-            let blocked = cones.iter().any(|c| angle_between(&p, &c.c) - c.half <= -r);
+            let blocked = cones.iter().any(|c| {
+                let clear = angle_between(&p, &c.c) - c.half;
+                match cells {
+                    Cells::Covered => clear <= -r,
+                    Cells::Clear => clear < r,
+                }
+            });
             state[i] = if blocked { 2 } else { 1 };
         }
         state[i] == 1
     };
-    let (a, b) = (grid.index(from), grid.index(to));
     if !free(a, &mut state) {
         return None;
     }
@@ -946,6 +1008,34 @@ mod tests {
             separated(open, &start.transform_vector(&Vec3::x()), &goal_dir, &mut b),
             Some(false)
         );
+    }
+
+    #[test]
+    fn a_ring_walled_by_thin_overlaps_is_proved_closed_on_a_finer_grid() {
+        // six 7.8° cones round the goal direction, neighbours overlapping by 20 mrad only: on the 1°
+        // grid (cells up to 17.5 mrad from their centre) the cells across each overlap are each partly
+        // outside both cones, so the wall has holes; on 0.25° it has none
+        let goal_dir = Vec3::x();
+        let closed = ring(goal_dir, 0.2540, 0.136, 6);
+        let start = pointing(&unit([0.0, 1.0, 0.3]));
+        let from = start.transform_vector(&Vec3::x());
+        let mut b = Budget::new(PROOF_BUDGET);
+        let grid = SphereGrid::new(SPHERE_ROWS[0]);
+        let coarse = separated_on(&grid, &closed, &from, &goal_dir, Cells::Covered, &mut b);
+        assert_eq!(coarse, Some(false));
+        let mut b = Budget::new(PROOF_BUDGET);
+        assert_eq!(separated(&closed, &from, &goal_dir, &mut b), Some(true));
+        let space = Space::new(&closed);
+        let mut budget = Budget::new(40_000);
+        let out = find(
+            &space,
+            Some(&space),
+            &start,
+            &pointing(&goal_dir),
+            0.01,
+            &mut budget,
+        );
+        assert_eq!(out, Search::NoRoute(Vec3::x()));
     }
 
     #[test]
