@@ -7,7 +7,9 @@
 //! ([`Lattice`]: node `v` is the attitude `goal · exp(v)`, `|v| ≤ π` plus a thin shell, the boundary
 //! wrapped to its antipode), coarse to fine ([`LEVELS`]: spacings π/8 to π/64), by bidirectional
 //! weighted A* ([`search_level`]: one search from each end, expanded in turn, each with the geodesic
-//! distance to the other end as heuristic). A node is free when every cone is at least the route
+//! distance to the other end as heuristic). Once a level finds a path, the finer ones are searched
+//! too while the budget lasts, and the shortest route kept: a coarse lattice finds a way round early
+//! but zigzags, or goes round where a finer one passes between the cones. A node is free when every cone is at least the route
 //! clearance `c` away; an edge of length `L` (the lattice step, an upper bound of its attitude angle)
 //! joins two free nodes whose clearances `c_a`, `c_b` satisfy `(c_a + c_b − L)/2 ≥ c` — every point
 //! of the eigen-axis arc between them is then at least `c` from every cone, because a separation
@@ -536,7 +538,8 @@ pub enum Search {
     OutOfBudget,
 }
 
-/// Most cells [`separated`] may visit (more than its grid has: the proof always ends).
+/// Most cells [`separated`] may visit on its first (1°) grid (more than that grid has: that part of the
+/// proof always ends); the finer grids have [`REFINE_BUDGET`].
 pub const PROOF_BUDGET: u64 = 200_000;
 
 impl Space {
@@ -564,9 +567,12 @@ impl Space {
 }
 
 /// Plan a route from `start` to `goal` with clearance `c` ([module docs](self)): the direct leg, else
-/// each lattice level in turn, coarse to fine, until one finds a path, which is then string-pulled.
-/// After the first level that exhausts its nodes, the cones of `proof` (the hard ones) are tried for
-/// a proof that no route exists ([`Space::no_route`]), which ends the search.
+/// each lattice level in turn, coarse to fine, each path found string-pulled; from the first level
+/// that finds one on, every finer level is searched too, and the shortest route is kept (a level that
+/// runs out of budget or finds nothing then ends the search: the route found stands, anytime).
+/// Before any route is found, after the first level that exhausts its nodes, the cones of `proof`
+/// (the hard ones) are tried for a proof that no route exists ([`Space::no_route`]), which ends the
+/// search.
 pub fn find(
     space: &Space,
     proof: Option<&Space>,
@@ -588,13 +594,18 @@ pub fn find(
     }
     let mut exhausted = true;
     let mut proof = proof;
+    let mut best: Option<Box<Found>> = None;
     for (level, &div) in LEVELS.iter().enumerate() {
         match search_level(space, start, goal, div, c, budget) {
             LevelOutcome::Found(path) => {
                 let mut f = pull(space, start, goal, &path, c, budget);
                 f.level = Some(level);
-                return Search::Found(Box::new(f));
+                if best.as_ref().is_none_or(|b| shorter(&f, b)) {
+                    best = Some(Box::new(f));
+                }
             }
+            // a route found on a coarser level stands: a finer level may only shorten it
+            _ if best.is_some() => break,
             LevelOutcome::Exhausted => {
                 if let Some(p) = proof.take() {
                     let mut work = 0;
@@ -611,11 +622,19 @@ pub fn find(
             }
         }
     }
-    if exhausted {
+    if let Some(f) = best {
+        Search::Found(f)
+    } else if exhausted {
         Search::Exhausted
     } else {
         Search::OutOfBudget
     }
+}
+
+/// Is route `a` better than `b`? A complete route beats a partial one (which ends at a waypoint that
+/// does not see the goal); otherwise the shorter wins.
+fn shorter(a: &Found, b: &Found) -> bool {
+    (a.partial, a.length) < (b.partial, b.length)
 }
 
 /// String pulling: from each chosen point, the farthest point of the lattice path (the goal first)
@@ -685,32 +704,93 @@ fn pull(
     }
 }
 
-/// Rows of the sphere grid of [`separated`] (1° cells).
-pub const SPHERE_ROWS: usize = 180;
+/// Rows of the sphere grids of [`separated`], coarse to fine: 1°, 0.5°, 0.25° cells.
+pub const SPHERE_ROWS: [usize; 3] = [180, 360, 720];
 
 /// Does a body vector, kept out of `cones` (all on that body vector; celestial directions inertial),
-/// provably fail to get from inertial direction `from` to `to`? Decided on a latitude–longitude grid
-/// of [`SPHERE_ROWS`] × 2·[`SPHERE_ROWS`] cells that over-approximates the free directions: a cell
+/// provably fail to get from inertial direction `from` to `to`? Decided on the grids of
+/// [`SPHERE_ROWS`] in turn, coarse to fine, until one separates them ([`separated_on`]): a cell
+/// counts as blocked only when all of it is inside one cone, so where overlapping cones wall a region
+/// in, the cells straddling their overlap stay open on a coarse grid, and a finer one closes the wall.
+/// The first grid may visit what `budget` allows, the finer ones together [`REFINE_BUDGET`] cells more
+/// (counted in `budget.used` too). `Some(false)`: connected on every grid; `None`: a budget ran out,
+/// or `from` lies in a blocked cell.
+///
+/// A finer grid can only help where the first one connects the ends through cells that cones cover in
+/// part: when the cells wholly outside every cone connect them too (the ends' own cells admitted), a
+/// free path is all but certain and the finer grids are not searched.
+pub fn separated(cones: &[Cone], from: &Vec3, to: &Vec3, budget: &mut Budget) -> Option<bool> {
+    let [first, finer @ ..] = SPHERE_ROWS;
+    let grid = SphereGrid::new(first);
+    match separated_on(&grid, cones, from, to, Cells::Covered, budget) {
+        Some(false) => {}
+        other => return other,
+    }
+    if separated_on(&grid, cones, from, to, Cells::Clear, budget) == Some(false) {
+        return Some(false);
+    }
+    let mut refine = Budget::new(REFINE_BUDGET);
+    let mut out = Some(false);
+    for rows in finer {
+        let grid = SphereGrid::new(rows);
+        out = separated_on(&grid, cones, from, to, Cells::Covered, &mut refine);
+        if out != Some(false) {
+            break;
+        }
+    }
+    budget.used += refine.used;
+    out
+}
+
+/// Which cells [`separated_on`] counts as blocked.
+#[derive(Clone, Copy, PartialEq)]
+enum Cells {
+    /// Only those wholly inside one cone (the over-approximation of the free directions: a proof).
+    Covered,
+    /// Every one a cone reaches into, but the ends' own cells (an under-approximation: no proof).
+    Clear,
+}
+
+/// Cells the finer grids of [`separated`] may visit together: a wall of overlapping cones round a
+/// region some 20° across is closed on the 0.25° grid within it (each end's side is explored in turn).
+pub const REFINE_BUDGET: u64 = 40_000;
+
+/// [`separated`] on one latitude–longitude grid of `rows` × 2·`rows` cells that over-approximates the free directions: a cell
 /// counts as blocked only when its centre is deeper inside some cone than the cell's radius, so every
 /// free direction lies in an unblocked cell, and cells touching at a side, a corner or a pole are
 /// neighbours, so a continuous free path crosses only unblocked neighbouring cells. If the cells of
 /// `from` and `to` are not connected, no path exists: `Some(true)`. `Some(false)`: connected on the
 /// grid (no proof either way); `None`: the budget ran out, or `from` lies in a blocked cell. Searched
 /// from both ends in turn, so a small enclosed region is proved after exploring only itself.
-pub fn separated(cones: &[Cone], from: &Vec3, to: &Vec3, budget: &mut Budget) -> Option<bool> {
-    let grid = SphereGrid::new(SPHERE_ROWS);
+fn separated_on(
+    grid: &SphereGrid,
+    cones: &[Cone],
+    from: &Vec3,
+    to: &Vec3,
+    cells: Cells,
+    budget: &mut Budget,
+) -> Option<bool> {
     let n = grid.len();
     // 0 unknown, 1 free, 2 blocked
     let mut state = vec![0u8; n];
+    let (a, b) = (grid.index(from), grid.index(to));
+    if cells == Cells::Clear {
+        (state[a], state[b]) = (1, 1);
+    }
     let free = |i: usize, state: &mut Vec<u8>| -> bool {
         if state[i] == 0 {
             let (p, r) = grid.cell(i);
-            let blocked = cones.iter().any(|c| angle_between(&p, &c.c) - c.half <= -r);
+            let blocked = cones.iter().any(|c| {
+                let clear = angle_between(&p, &c.c) - c.half;
+                match cells {
+                    Cells::Covered => clear <= -r,
+                    Cells::Clear => clear < r,
+                }
+            });
             state[i] = if blocked { 2 } else { 1 };
         }
         state[i] == 1
     };
-    let (a, b) = (grid.index(from), grid.index(to));
     if !free(a, &mut state) {
         return None;
     }
@@ -930,6 +1010,76 @@ mod tests {
         );
     }
 
+    #[test]
+    fn a_ring_walled_by_thin_overlaps_is_proved_closed_on_a_finer_grid() {
+        // six 7.8° cones round the goal direction, neighbours overlapping by 20 mrad only: on the 1°
+        // grid (cells up to 17.5 mrad from their centre) the cells across each overlap are each partly
+        // outside both cones, so the wall has holes; on 0.25° it has none
+        let goal_dir = Vec3::x();
+        let closed = ring(goal_dir, 0.2540, 0.136, 6);
+        let start = pointing(&unit([0.0, 1.0, 0.3]));
+        let from = start.transform_vector(&Vec3::x());
+        let mut b = Budget::new(PROOF_BUDGET);
+        let grid = SphereGrid::new(SPHERE_ROWS[0]);
+        let coarse = separated_on(&grid, &closed, &from, &goal_dir, Cells::Covered, &mut b);
+        assert_eq!(coarse, Some(false));
+        let mut b = Budget::new(PROOF_BUDGET);
+        assert_eq!(separated(&closed, &from, &goal_dir, &mut b), Some(true));
+        let space = Space::new(&closed);
+        let mut budget = Budget::new(40_000);
+        let out = find(
+            &space,
+            Some(&space),
+            &start,
+            &pointing(&goal_dir),
+            0.01,
+            &mut budget,
+        );
+        assert_eq!(out, Search::NoRoute(Vec3::x()));
+    }
+
+    #[test]
+    fn a_finer_lattice_shortens_the_route_a_coarse_one_found() {
+        // a wall of overlapping 5.7° cones on the meridian through x, from 8.6° to 80° of elevation
+        // above and below the equator: a 17° gap at the equator, open round the poles
+        let mut wall = Vec::new();
+        for k in 0..9 {
+            let e = 0.25 + 0.15 * k as f64;
+            for sign in [1.0, -1.0] {
+                wall.push(Cone {
+                    c: unit([e.cos(), 0.0, sign * e.sin()]),
+                    b: Vec3::x(),
+                    half: 0.1,
+                });
+            }
+        }
+        let space = Space::new(&wall);
+        // 25° up on either side, out of each other's sight (a great circle between them crosses the
+        // meridian higher up, through the wall)
+        let (ce, se) = (0.4363f64.cos(), 0.4363f64.sin());
+        let start = pointing(&unit([ce * 0.94, -ce * 0.34, se]));
+        let goal = pointing(&unit([ce * 0.94, ce * 0.34, se]));
+        let mut budget = Budget::new(40_000);
+        let Search::Found(f) = find(&space, Some(&space), &start, &goal, 0.01, &mut budget) else {
+            panic!("no route through the gap");
+        };
+        // the coarsest lattice finds a way through the gap too, zigzagging in its 22.5° steps
+        let mut b = Budget::new(40_000);
+        let LevelOutcome::Found(path) =
+            search_level(&space, &start, &goal, LEVELS[0], 0.01, &mut b)
+        else {
+            panic!("the coarsest lattice finds no way");
+        };
+        let coarse = pull(&space, &start, &goal, &path, 0.01, &mut b);
+        assert!(
+            f.length < 0.8 * coarse.length && f.length < 1.1,
+            "{} rad on level {:?}, the coarsest {} rad",
+            f.length,
+            f.level,
+            coarse.length
+        );
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 400, ..ProptestConfig::default() })]
 
@@ -1018,9 +1168,12 @@ mod tests {
         assert!(matches!(a, Search::Found(_)), "{a:?}");
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
         assert_eq!(ua, ub);
-        let (x, _) = run(ua / 2);
-        let (y, _) = run(ua / 2);
-        assert_eq!(x, Search::OutOfBudget);
-        assert_eq!(format!("{x:?}"), format!("{y:?}"));
+        // cut short, the same point: a coarser level's route stands (anytime), or nothing yet
+        for limit in [1, ua / 4, ua / 2] {
+            let (x, _) = run(limit);
+            let (y, _) = run(limit);
+            assert_eq!(format!("{x:?}"), format!("{y:?}"));
+        }
+        assert_eq!(run(1).0, Search::OutOfBudget);
     }
 }
