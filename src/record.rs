@@ -680,8 +680,11 @@ impl Recorder {
             }
             _ => {}
         }
+        // SPEC §8.5 bounds the rejoin wherever a route exists: time in which avoidance has proved
+        // that none does (DROP/KEEP's case) does not count, and the bound starts afresh after it
         let acm_legal = tel.imminent_mask == 0 && tel.dynamic_violation == 0;
-        if engaged && acm_legal {
+        let no_route = tel.route_status == ipc_types::RouteStatus::NoRoute.code();
+        if engaged && acm_legal && !no_route {
             let since = *self.legal_engaged_since.get_or_insert(t);
             if t - since > self.info.rejoin_bound_s {
                 self.rejoin_overdue = true;
@@ -855,7 +858,7 @@ pub fn ratios(limits: &Limits, ctrl: Controller, w: &[f64; 3], a: &[f64; 3]) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ipc_types::{AttitudeState, Ellipsoids, Header, Name};
+    use ipc_types::{AttitudeState, Ellipsoids, Header, Name, RouteStatus};
 
     fn info() -> RunInfo {
         let d = std::f64::consts::PI / 180.0;
@@ -926,6 +929,47 @@ mod tests {
         r.finish(&dir).unwrap();
         assert_eq!(mismatches(&dir), 1);
         let _ = std::fs::remove_dir_all(&base);
+    }
+
+    /// The recorder's rejoin bound (SPEC §8.5) over `n` engaged rows with ACM legal, the route in
+    /// `status` during rows `[k0, k1)` and planned elsewhere.
+    fn overdue_with(n: u64, status: RouteStatus, k0: u64, k1: u64) -> bool {
+        let base = std::env::temp_dir().join(format!("cmt-rec-od-{}", std::process::id()));
+        let dir = base.join(format!("{}-{k0}-{k1}", status.code()));
+        let mut info = info();
+        info.duration_s = n as f64 * DETECT_PERIOD_S;
+        let mut r = Recorder::create(&dir, info).unwrap();
+        for k in 0..n {
+            let mut t = pass_row(k);
+            t.cmd.mode = Mode::Circulate.code();
+            t.route_status = if (k0..k1).contains(&k) {
+                status.code()
+            } else {
+                RouteStatus::Planned.code()
+            };
+            r.row(&t, None, &[]).unwrap();
+        }
+        r.finish(&dir).unwrap();
+        let s: Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        s["rejoin_overdue"].as_bool().unwrap()
+    }
+
+    #[test]
+    fn the_rejoin_bound_skips_time_in_which_no_route_is_proved_and_only_that() {
+        // bound 100 s = 800 rows; 1000 engaged rows with ACM legal
+        assert!(overdue_with(1000, RouteStatus::Planned, 0, 0));
+        assert!(
+            overdue_with(1000, RouteStatus::Unknown, 0, 1000),
+            "unknown is no proof"
+        );
+        assert!(!overdue_with(1000, RouteStatus::NoRoute, 0, 1000));
+        // a proof in the middle splits the time: 500 + 400 rows, each under the bound
+        assert!(!overdue_with(1000, RouteStatus::NoRoute, 500, 600));
+        // ... but not when a stretch after it is longer than the bound
+        assert!(overdue_with(1000, RouteStatus::NoRoute, 50, 100));
     }
 
     fn columns() -> Vec<Column> {

@@ -903,7 +903,7 @@ pub struct PlantState {
 
 /// Detection's per-cycle telemetry: what the recorder writes as one row.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("cmt.DetectTelemetry.v2")]
+#[type_name("cmt.DetectTelemetry.v3")]
 #[repr(C)]
 pub struct DetectTelemetry {
     pub header: Header,
@@ -931,7 +931,8 @@ pub struct DetectTelemetry {
     /// While engaged: waypoints still ahead before the goal (0: heading for the goal); −1 without a
     /// route (v2).
     pub route_wp: i32,
-    pub _pad: u32,
+    /// [`RouteStatus`] code of the route detection follows (`none` while passing ACM through) (v3).
+    pub route_status: u32,
 }
 
 /// Everything detection needs to resume after a restart, published every cycle (history 1) so a

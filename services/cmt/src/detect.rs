@@ -1071,6 +1071,7 @@ impl Detection {
     /// the angle to its goal, and the angle to the waypoint followed plus the route beyond it.
     fn route_telemetry(&self, r: &Rot, tel: &mut DetectTelemetry) {
         let rt = &self.route;
+        tel.route_status = rt.status;
         if rt.status == RouteStatus::None.code() {
             return;
         }
@@ -1321,7 +1322,7 @@ pub fn empty_telemetry() -> DetectTelemetry {
         goal_err: f64::NAN,
         route_left: f64::NAN,
         route_wp: -1,
-        _pad: 0,
+        route_status: 0,
     }
 }
 
