@@ -310,8 +310,9 @@ fn a_live_run_redraws_its_status_and_cmt_watch_attaches_to_it() {
             "event {e} not printed:\n{history}"
         );
     }
-    let done = tmux.wait_for("watch", 10, |s| s.contains(" FINISHED "));
-    assert!(done.contains("t 299.9 / 300.0 s"), "{done}");
+    tmux.wait_for("watch", 10, |s| {
+        s.contains(" FINISHED ") && s.contains("t 299.9 / 300.0 s")
+    });
     tmux.keys("watch", "q");
     tmux.wait_for("watch", 10, |s| s.contains("EXIT=0"));
 }
@@ -348,9 +349,9 @@ fn cmt_watch_replays_a_finished_run_at_a_chosen_speed() {
     tmux.keys("w", "+");
     tmux.wait_for("w", 10, |s| s.contains(" REPLAY 100×, paused "));
     tmux.keys("w", "e");
-    let end = tmux.wait_for("w", 20, |s| s.contains(" FINISHED "));
     let n = events(&dir).len();
-    for want in [
+    let want = [
+        " FINISHED ".to_string(),
         "t 1199.9 / 1200.0 s".to_string(),
         format!("events ({n})"),
         "CMT rejoined ACM's command".to_string(),
@@ -359,9 +360,10 @@ fn cmt_watch_replays_a_finished_run_at_a_chosen_speed() {
         "15.00°".to_string(),
         "timing: cmt sim".to_string(),
         "█ ESCAPE".to_string(),
-    ] {
-        assert!(end.contains(&want), "{want:?} not on the screen:\n{end}");
-    }
+    ];
+    // the whole final screen (a capture can catch the terminal between the top and the bottom of
+    // one frame, so a single capture after FINISHED is not the final screen yet)
+    tmux.wait_for("w", 20, |s| want.iter().all(|w| s.contains(w.as_str())));
     tmux.keys("w", "q");
     tmux.wait_for("w", 10, |s| s.contains("EXIT=0"));
 }

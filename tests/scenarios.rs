@@ -392,6 +392,7 @@ fn fixed_campaign_findings_hold() {
         "p2-case-002012",
         "p2-case-004528",
         "p2-case-005619",
+        "p2-case-006608",
         "p2-case-006932",
         "p2-case-008333",
         "p2-case-008425",
