@@ -15,17 +15,16 @@
 //! clear                             cancel the link and IVP faults in force
 //! ```
 //! SERVICE: acm, ivp, detect, avoid, plant, recorder. LINK (named by its publisher): acm, ivp, command
-//! (detection → controller), avoid_request, avoid_result.
+//! (detection → controller), avoid_request, avoid_result (the names are the topology's:
+//! [`topology::service_names`], [`topology::fault_links`]).
 //!
 //! `cmt sim` applies the link and IVP faults in process, deterministically, at the same point of the
 //! cycle as the testbed; process faults (kill, stop, overrun, load) need processes and are reported as not
 //! applicable there.
 
+use crate::topology;
 use cmt_math::{arr, exp_rot, v3, Vec3};
 use ipc_types::*;
-
-pub const SERVICES: &[&str] = &["acm", "ivp", "detect", "avoid", "plant", "recorder"];
-pub const LINKS: &[&str] = &["acm", "ivp", "command", "avoid_request", "avoid_result"];
 
 /// Fault kinds (the `kind` code of a [`FaultCommand`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -129,6 +128,7 @@ fn one_of(w: Option<&&str>, what: &str, set: &[&str]) -> Result<String, String> 
 pub fn parse_fault(words: &[&str]) -> Result<FaultSpec, String> {
     let verb = words.first().ok_or("empty fault")?.to_ascii_lowercase();
     let a = &words[1..];
+    let (services, links) = (topology::service_names(), topology::fault_links());
     let spec = |kind, target: String, count, value, mode| FaultSpec {
         kind,
         target,
@@ -150,11 +150,11 @@ pub fn parse_fault(words: &[&str]) -> Result<FaultSpec, String> {
     let s = match verb.as_str() {
         "kill" => {
             max_args(1)?;
-            spec(Kind::Kill, one_of(a.first(), "service", SERVICES)?, 1, 0.0, 0)
+            spec(Kind::Kill, one_of(a.first(), "service", &services)?, 1, 0.0, 0)
         }
         "stop" => {
             max_args(2)?;
-            spec(Kind::Stop, one_of(a.first(), "service", SERVICES)?, 1, num(a.get(1), "seconds")?, 0)
+            spec(Kind::Stop, one_of(a.first(), "service", &services)?, 1, num(a.get(1), "seconds")?, 0)
         }
         "overrun" => {
             max_args(3)?;
@@ -168,11 +168,11 @@ pub fn parse_fault(words: &[&str]) -> Result<FaultSpec, String> {
                 "duplicate" => Kind::Duplicate,
                 _ => Kind::Reorder,
             };
-            spec(kind, one_of(a.first(), "link", LINKS)?, count(a.get(1))?, 0.0, 0)
+            spec(kind, one_of(a.first(), "link", &links)?, count(a.get(1))?, 0.0, 0)
         }
         "delay" => {
             max_args(3)?;
-            let l = one_of(a.first(), "link", LINKS)?;
+            let l = one_of(a.first(), "link", &links)?;
             let c = num(a.get(1), "cycles")?;
             if c.fract() != 0.0 || c < 1.0 {
                 return Err(format!("cycles `{}` must be a whole number ≥ 1", a[1]));
@@ -181,7 +181,7 @@ pub fn parse_fault(words: &[&str]) -> Result<FaultSpec, String> {
         }
         "corrupt" => {
             max_args(3)?;
-            let l = one_of(a.first(), "link", LINKS)?;
+            let l = one_of(a.first(), "link", &links)?;
             let m = one_of(a.get(1), "mode", CORRUPT_MODES)?;
             let mode = CORRUPT_MODES.iter().position(|x| *x == m).unwrap_or(0) as u32;
             spec(Kind::Corrupt, l, count(a.get(2))?, 0.0, mode)
@@ -348,7 +348,6 @@ impl Faultable for AvoidRequest {
 #[derive(Debug, Clone)]
 struct Active {
     kind: Kind,
-    link: String,
     remaining: u32,
     value: f64,
     mode: u32,
@@ -392,7 +391,6 @@ impl<T: Faultable> LinkFaults<T> {
         }
         self.active.push(Active {
             kind: f.kind,
-            link: f.target.clone(),
             remaining: f.count.max(1),
             value: f.value,
             mode: f.mode,
@@ -431,7 +429,6 @@ impl<T: Faultable> LinkFaults<T> {
                 }
                 _ => out.push(x),
             }
-            let _ = &a.link;
         }
         if let Some(x) = m {
             out.push(x);

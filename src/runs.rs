@@ -272,9 +272,9 @@ fn is_cmt_output(name: &str) -> bool {
         || picture("sky_")
         || picture("scframe_")
         || (name.starts_with("rt_") && name.ends_with(".json"))
-        || crate::testbed::SERVICES
+        || crate::topology::Role::CYCLE
             .iter()
-            .any(|s| name.strip_suffix(".log") == Some(s))
+            .any(|r| name.strip_suffix(".log") == Some(r.name()))
 }
 
 /// Take `dir` for one run: created if missing (`--out` naming something that is not a directory is
