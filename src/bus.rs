@@ -1,5 +1,6 @@
 //! The testbed's transport: thin typed wrappers over iceoryx2 0.10 `ipc::Service` publish-subscribe,
 //! each topic paired with an event service of the same name so a publish wakes the subscribers' WaitSet.
+//! The testbed's topics are the edges of [`crate::topology`].
 //!
 //! Each run gets its own iceoryx2 prefix and root path derived from a run id, so runs (and tests) in
 //! parallel never see each other's services (the run's identity, root path and cleanup: [`crate::runs`]).
@@ -26,31 +27,6 @@ impl std::error::Error for BusError {}
 
 fn err<E: Debug>(what: &str) -> impl FnOnce(E) -> BusError + '_ {
     move |e| BusError(format!("{what}: {e:?}"))
-}
-
-/// Topic names of the testbed (one place, so processes agree).
-pub mod topics {
-    pub const ACM: &str = "cmt/acm";
-    pub const VECTORS: &str = "cmt/ivp";
-    pub const COMMAND: &str = "cmt/command";
-    pub const TELEMETRY: &str = "cmt/telemetry";
-    pub const EVENTS: &str = "cmt/events";
-    pub const AVOID_REQUEST: &str = "cmt/avoid_request";
-    pub const AVOID_RESULT: &str = "cmt/avoid_result";
-    pub const PLANT: &str = "cmt/plant";
-    pub const GROUND: &str = "cmt/ground";
-    pub const GROUND_REPLY: &str = "cmt/ground_reply";
-    pub const TIMING: &str = "cmt/timing";
-    pub const CHECKPOINT: &str = "cmt/detect_checkpoint";
-    pub const FAULT: &str = "cmt/fault";
-    /// The supervisor's copy of the latest checkpoint (it outlives a killed detection's publisher).
-    pub const CHECKPOINT_STORE: &str = "cmt/detect_checkpoint_store";
-    /// The supervisor's copy of the latest plant state (for a restarted plant).
-    pub const PLANT_STORE: &str = "cmt/plant_store";
-    /// Lock-step runs: rows the recorder has written (paces ACM and IVP).
-    pub const PROGRESS: &str = "cmt/progress";
-    /// Lock-step runs: the supervisor's release bound (ACM and IVP run every epoch below it).
-    pub const RELEASE: &str = "cmt/release";
 }
 
 /// One process's connection to a run.
