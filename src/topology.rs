@@ -488,6 +488,38 @@ pub fn topic_table() -> String {
 mod tests {
     use super::*;
 
+    /// docs/TESTBED.md shows the tables this module generates. To refresh them after a change here:
+    /// `CMT_BLESS=1 cargo test -p cmt --lib topology`.
+    #[test]
+    fn testbed_doc_tables_are_the_topology() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/TESTBED.md");
+        let mut doc = std::fs::read_to_string(&path).unwrap();
+        let mut stale = Vec::new();
+        for (tag, table) in [("processes", process_table()), ("topics", topic_table())] {
+            let (open, close) = (
+                format!("<!-- topology:{tag} -->\n"),
+                format!("<!-- /topology:{tag} -->"),
+            );
+            let a = doc.find(&open).unwrap_or_else(|| panic!("no {open:?}")) + open.len();
+            let b = a + doc[a..]
+                .find(&close)
+                .unwrap_or_else(|| panic!("no {close:?}"));
+            if doc[a..b] != table {
+                stale.push(tag);
+                doc.replace_range(a..b, &table);
+            }
+        }
+        if !stale.is_empty() && std::env::var_os("CMT_BLESS").is_some() {
+            std::fs::write(&path, &doc).unwrap();
+        } else {
+            assert!(
+                stale.is_empty(),
+                "docs/TESTBED.md: the {stale:?} table(s) differ from src/topology.rs; \
+                 CMT_BLESS=1 cargo test -p cmt --lib topology rewrites them"
+            );
+        }
+    }
+
     #[test]
     fn task_codes_index_the_task_list() {
         for (i, r) in Role::TASKS.iter().enumerate() {
