@@ -44,7 +44,7 @@ impl LineLog {
     /// A new, empty file (truncating one that exists).
     pub fn create(path: &Path) -> std::io::Result<LineLog> {
         Ok(LineLog {
-            f: std::fs::File::create(path).map_err(io_at(path))?,
+            f: fresh_file(path).map_err(io_at(path))?,
             path: path.to_path_buf(),
             seen: HashMap::new(),
             buf: String::new(),
@@ -197,6 +197,8 @@ pub struct Recorder {
     events: u64,
     events_dropped: u64,
     deadline_misses: [u64; 2],
+    /// Route events: route_planned, stall, no_route, route_unknown.
+    route_events: [u64; 4],
     line: String,
     extra: Map<String, Value>,
     last_tel: Option<DetectTelemetry>,
@@ -208,17 +210,35 @@ pub struct Recorder {
     results_missing: u64,
     /// The run was stopped before its end, at this scenario time (see [`Recorder::stop_here`]).
     stopped_at: Option<f64>,
+    /// When `telemetry.csv` was last flushed.
+    flushed: std::time::Instant,
+}
+
+/// Wall time after which rows written are flushed to `telemetry.csv` (checked every 8 rows).
+const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_millis(250);
+
+/// A file created anew: an existing one is removed first, so that a reader following the old one (by
+/// its inode) sees that it was replaced rather than cut short.
+fn fresh_file(path: &Path) -> std::io::Result<std::fs::File> {
+    match std::fs::remove_file(path) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+        _ => {}
+    }
+    std::fs::File::create(path)
 }
 
 /// Keep sub-sampling between rows for hard cones closer than this to their edge, rad.
 const SUBSAMPLE_BAND: f64 = 0.02;
+
+/// The route events counted in summary.json's `route`.
+const ROUTE_EVENTS: [&str; 4] = ["route_planned", "stall", "no_route", "route_unknown"];
 const SUBSAMPLES: usize = 10;
 
 impl Recorder {
     pub fn create(dir: &Path, info: RunInfo) -> std::io::Result<Recorder> {
         std::fs::create_dir_all(dir).map_err(io_at(dir))?;
         let tel_path = dir.join("telemetry.csv");
-        let mut tel = BufWriter::new(std::fs::File::create(&tel_path).map_err(io_at(&tel_path))?);
+        let mut tel = BufWriter::new(fresh_file(&tel_path).map_err(io_at(&tel_path))?);
         let mut h = String::from("t,mode");
         for p in ["cmt", "acm"] {
             for (k, n) in [("q", 4), ("w", 3), ("a", 3)] {
@@ -236,6 +256,7 @@ impl Recorder {
             );
         }
         h.push_str(",flags,controller,rate_ratio,accel_ratio,imminent,dynamic_violation,gap");
+        h.push_str(",goal_err,route_left,route_wp");
         writeln!(tel, "{h}").map_err(io_at(&tel_path))?;
         let ev = LineLog::create(&dir.join("events.jsonl"))?;
         Ok(Recorder::new(info, tel, tel_path, ev))
@@ -277,6 +298,7 @@ impl Recorder {
             events: 0,
             events_dropped: 0,
             deadline_misses: [0, 0],
+            route_events: [0; 4],
             line: String::with_capacity(1024),
             extra: Map::new(),
             last_tel: None,
@@ -285,6 +307,7 @@ impl Recorder {
             wants_last: None,
             results_missing: 0,
             stopped_at: None,
+            flushed: std::time::Instant::now(),
         }
     }
 
@@ -461,6 +484,9 @@ impl Recorder {
                 self.results_missing += 1;
             }
         }
+        if let Some(i) = ROUTE_EVENTS.iter().position(|k| *k == kind) {
+            self.route_events[i] += 1;
+        }
     }
 
     /// Avoidance results detection found missing or invalid at their apply epoch (so far).
@@ -510,7 +536,6 @@ impl Recorder {
         tel: &DetectTelemetry,
         plant: Option<&PlantState>,
         geos: &[Option<Geo>],
-        avoid_active: bool,
     ) -> std::io::Result<()> {
         self.last_tel = Some(*tel);
         // an avoidance cycle: a request released (every 16th cycle while engaged)
@@ -522,7 +547,7 @@ impl Recorder {
         {
             self.avoid_cycles += 1;
         }
-        self.write_row(tel, plant, geos, avoid_active, false)
+        self.write_row(tel, plant, geos, false)
     }
 
     fn write_row(
@@ -530,7 +555,6 @@ impl Recorder {
         tel: &DetectTelemetry,
         plant: Option<&PlantState>,
         geos: &[Option<Geo>],
-        avoid_active: bool,
         gap: bool,
     ) -> std::io::Result<()> {
         self.rows += 1;
@@ -601,7 +625,6 @@ impl Recorder {
             }
         }
         let ctrl = Controller::try_from(tel.controller).unwrap_or(Controller::Rcs);
-        let set = self.info.limits.set(ctrl);
         let _ = write!(
             l,
             ",{},{},{},{},{},{},{}",
@@ -613,8 +636,26 @@ impl Recorder {
             tel.dynamic_violation,
             gap as u8
         );
+        // the route columns: empty while passing ACM through, or without a route
+        for x in [tel.goal_err, tel.route_left] {
+            if x.is_finite() {
+                let _ = write!(l, ",{x}");
+            } else {
+                l.push(',');
+            }
+        }
+        if tel.route_wp >= 0 {
+            let _ = write!(l, ",{}", tel.route_wp);
+        } else {
+            l.push(',');
+        }
         writeln!(self.tel, "{l}").map_err(io_at(&self.tel_path))?;
-        let _ = set;
+        // whoever follows the file (cmt watch, the live status) sees the rows within a fraction of a
+        // second of wall time; the bytes are the same whenever they are flushed
+        if self.rows.is_multiple_of(8) && self.flushed.elapsed() >= FLUSH_EVERY {
+            self.tel.flush().map_err(io_at(&self.tel_path))?;
+            self.flushed = std::time::Instant::now();
+        }
         if tel.cmd.flags & ipc_types::cmd_flags::LIMITS_TRANSIENT != 0 {
             // the ellipsoids shrank under CMT (controller switch, resize): physically unavoidable while
             // the rate is brought back inside; reported apart
@@ -648,7 +689,6 @@ impl Recorder {
         } else {
             self.legal_engaged_since = None;
         }
-        let _ = avoid_active;
         self.last_mode = mode;
         Ok(())
     }
@@ -669,7 +709,7 @@ impl Recorder {
             for _ in 2..ncols {
                 l.push(',');
             }
-            l.push_str(",1");
+            l.push_str(",1,,,");
             return writeln!(self.tel, "{l}").map_err(io_at(&self.tel_path));
         };
         let dt = (epoch as f64 - t.header.epoch as f64) * DETECT_PERIOD_S;
@@ -685,15 +725,12 @@ impl Recorder {
         let (re, ae) = (Ellipsoid::new(set.rate), Ellipsoid::new(set.accel));
         let s = &mut t.cmd.state;
         let (mut r, mut w, a) = (rot(&s.q), v3(&s.w), v3(&s.a));
-        let mut a_eff = a;
         for _ in 0..(epoch.saturating_sub(t.header.epoch)).min(1 << 16) {
-            let (r2, w2, a2, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
+            let (r2, w2, _, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
             r = r2;
             w = w2;
-            a_eff = a2;
         }
         let (_, _, a_next, _) = cmt_math::step_limited(&r, &w, &a, DETECT_PERIOD_S, &re, &ae);
-        let _ = a_eff;
         s.q = quat(&r);
         s.w = arr(&w);
         s.a = arr(&a_next);
@@ -702,7 +739,7 @@ impl Recorder {
         t.header = ipc_types::Header::new(epoch, t.header.seq);
         t.cmd.header = t.header;
         t.cmd.flags |= ipc_types::cmd_flags::INPUT_SUBSTITUTED;
-        self.write_row(&t, plant, &[], false, true)
+        self.write_row(&t, plant, &[], true)
     }
 
     /// Finish: flush files and write summary.json. Returns whether SPEC §8 properties held.
@@ -785,6 +822,11 @@ impl Recorder {
             json!(self.passthrough_mismatch),
         );
         m.insert("rejoin_overdue".into(), json!(self.rejoin_overdue));
+        let [planned, stalls, no_route, unknown] = self.route_events;
+        m.insert(
+            "route".into(),
+            json!({"planned": planned, "stalls": stalls, "no_route": no_route, "unknown": unknown}),
+        );
         m.insert(
             "events".into(),
             json!({"written": self.events, "dropped": self.events_dropped}),
@@ -869,7 +911,7 @@ mod tests {
         let base = std::env::temp_dir().join(format!("cmt-rec-{}", std::process::id()));
         let dir = base.join("gap");
         let mut r = Recorder::create(&dir, info()).unwrap();
-        r.row(&pass_row(0), None, &[], false).unwrap();
+        r.row(&pass_row(0), None, &[]).unwrap();
         for k in 1..40 {
             r.gap_row(k, None).unwrap();
         }
@@ -880,7 +922,7 @@ mod tests {
         let mut r = Recorder::create(&dir, info()).unwrap();
         let mut t = pass_row(0);
         t.cmd.state.w[0] += 1e-9;
-        r.row(&t, None, &[], false).unwrap();
+        r.row(&t, None, &[]).unwrap();
         r.finish(&dir).unwrap();
         assert_eq!(mismatches(&dir), 1);
         let _ = std::fs::remove_dir_all(&base);
@@ -968,7 +1010,7 @@ mod tests {
             if k % 17 == 5 {
                 r.gap_row(k, None).unwrap();
             } else {
-                r.row(&varied_row(k), None, &[], false).unwrap();
+                r.row(&varied_row(k), None, &[]).unwrap();
             }
             if (k + 1) % 8 == 0 {
                 r.checkpoint(dir).unwrap();

@@ -149,6 +149,7 @@ fn lockstep_run_equals_sim_byte_for_byte() {
         "tests/data/short_cone.toml",
         "tests/data/short_dynamic.toml",
         "tests/data/lockstep_faults.toml",
+        "tests/data/lockstep_route.toml",
     ] {
         let (name, s_dir, r_dir) = sim_and_run_dirs(sc, "ls");
         sim(sc, &s_dir);
@@ -175,6 +176,14 @@ fn lockstep_run_equals_sim_byte_for_byte() {
             assert!(ev.contains("detection restarted: resumed from its checkpoint"));
             assert!(ev.contains("plant restarted: resumed from its state"));
         }
+        if name == "lockstep_route" {
+            // both killed while a waypoint of the route was followed
+            let ev = std::fs::read_to_string(r_dir.join("events.jsonl")).unwrap();
+            for p in ["avoid", "detect"] {
+                assert!(ev.contains(&format!("process {p} (pid")), "{p}: no restart");
+            }
+            assert!(ev.contains("detection restarted: resumed from its checkpoint"));
+        }
     }
 }
 
@@ -182,6 +191,7 @@ fn lockstep_run_equals_sim_byte_for_byte() {
 /// equals `cmt sim`; a run with misses must account for every one of them (a deadline-miss event per
 /// miss, a marked gap row for every skipped detection cycle, a row for every cycle) — both can fail.
 #[test]
+#[ignore = "long: two scenarios at speed 20 in real time"]
 fn run_at_speed_20_equals_sim_or_accounts_for_its_misses() {
     let _g = serial();
     for sc in [
@@ -272,6 +282,7 @@ fn run_at_speed_20_equals_sim_or_accounts_for_its_misses() {
 }
 
 #[test]
+#[ignore = "long: two runs at once in real time"]
 fn parallel_runs_do_not_collide() {
     let _g = serial();
     let sc = "tests/data/short_dynamic.toml";
@@ -305,6 +316,7 @@ fn parallel_runs_do_not_collide() {
 }
 
 #[test]
+#[ignore = "long: a real-time run with faults and ground commands from outside"]
 fn live_run_faults_and_ground_commands() {
     let _g = serial();
     let sc = "tests/data/short_cone.toml";

@@ -11,6 +11,7 @@ use super::stop::{self, signal_stop_note, StopNote};
 use super::{clients::cpu_load, RtOpts, RunConfig};
 use crate::bus::{Bus, BusError, Publisher, Subscriber};
 use crate::faults::{FaultSpec, Kind};
+use crate::live::status::{Status, StatusOpts};
 use crate::record::io_at;
 use crate::runs;
 use crate::scenario::Scenario;
@@ -32,6 +33,8 @@ pub struct RunOpts {
     pub restart: bool,
     /// Lock-step clock (see [`super::clock::Pace`]).
     pub lockstep: bool,
+    /// No live status on stderr (`--quiet`).
+    pub quiet: bool,
 }
 
 /// How a `cmt run` ended (from its summary.json, which [`finalize_summary`] completed).
@@ -78,9 +81,17 @@ pub fn supervise(scenario: &Path, out: &Path, opts: RunOpts) -> Result<RunVerdic
     let mut sup = Supervisor::new(&cfg, &bus, &sc).map_err(|e| e.to_string())?;
     // the services inherit the run's locks: the run is live, and its directory taken, while any lives
     let mut kids = Children::start(&out, [lease.fd(), out_lock.fd()])?;
+    let status = Status::start(
+        &out,
+        StatusOpts {
+            quiet: opts.quiet,
+            after: Duration::ZERO,
+        },
+    );
     // a signal that ended one of its waits stops the run too
     let stop = sup.watch(&mut kids, opts.restart).or_else(signal_stop_note);
     sup.shut_down(&mut kids, stop.as_ref());
+    status.finish();
     drop(sup);
     drop(bus);
     runs::remove_run_files(&cfg.run_id);

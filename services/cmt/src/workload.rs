@@ -263,6 +263,63 @@ pub fn timed_lens() -> (World, Vec<ConstraintEntry>) {
     (world, entries)
 }
 
+/// The route workloads of the criterion group `avoid_route`, each with ACM's slew and the cycles to
+/// record: two overlapping hard cones on body vector X across ACM's 138° slew about z at 0.5°/s (a
+/// route round their union is planned, cut short, extended and followed: `config/route_overlap_pair`'s
+/// pair), and a ring of six overlapping 9° cones 15° round ACM's goal direction for X (no route: the
+/// planner's proof; `config/dropkeep_ring`'s ring), ACM slewing X into it from 60° away.
+pub fn route_workloads() -> [(&'static str, World, Vec<ConstraintEntry>, ConstRate, u64); 2] {
+    let azel = |az: f64, el: f64| {
+        Vec3::new(
+            deg(el).cos() * deg(az).cos(),
+            deg(el).cos() * deg(az).sin(),
+            deg(el).sin(),
+        )
+    };
+    let pair = World {
+        inertial: vec![
+            ("C1".into(), azel(62.7, -8.3), Vec3::zeros()),
+            ("C2".into(), azel(33.7, -23.3), Vec3::zeros()),
+        ],
+        body: vec![("X".into(), Vec3::x())],
+    };
+    let pair_cones = vec![
+        entry("K1", "C1", "X", 24.7, 0.0, 0.0),
+        entry("K2", "C2", "X", 19.8, 0.0, 0.0),
+    ];
+    let slew = ConstRate::new(Rot::identity(), Vec3::z() * deg(0.5), 8 * 276);
+    let mut ring = World {
+        inertial: Vec::new(),
+        body: vec![("X".into(), Vec3::x())],
+    };
+    let mut ring_cones = Vec::new();
+    for k in 0..6 {
+        let (az, el) = (
+            15.0 * (60.0 * k as f64).to_radians().cos(),
+            15.0 * (60.0 * k as f64).to_radians().sin(),
+        );
+        ring.inertial
+            .push((format!("S{k}"), azel(az, el), Vec3::zeros()));
+        ring_cones.push(entry(
+            &format!("R{k}"),
+            &format!("S{k}"),
+            "X",
+            9.0,
+            0.0,
+            0.0,
+        ));
+    }
+    let into = ConstRate::new(
+        exp_rot(&(Vec3::z() * deg(60.0))),
+        Vec3::z() * deg(-0.5),
+        8 * 120,
+    );
+    [
+        ("pair", pair, pair_cones, slew, 8 * 500),
+        ("ring", ring, ring_cones, into, 8 * 400),
+    ]
+}
+
 // ---------------------------------------------------------------------------------------------------
 // Lock-step run that records what the benches replay.
 
@@ -294,6 +351,30 @@ pub struct Trace {
     pub engaged: Vec<Snap>,
     pub release: Vec<Snap>,
     pub requests: Vec<AvoidRequest>,
+}
+
+/// What the global route did in an avoidance cycle of the route workloads: a route planned,
+/// re-planned or extended (a stall's re-plan included); the planner's proof that none exists; a
+/// planned route followed with nothing planned.
+pub const ROUTE_KINDS: [&str; 3] = ["plan", "no_route", "follow"];
+
+/// The avoidance requests of [`route_workloads`], by [`ROUTE_KINDS`] (what the route did when each
+/// was answered); cycles with no route planned and none proved absent are left out.
+pub fn route_requests() -> [Vec<AvoidRequest>; 3] {
+    let mut kinds: [Vec<AvoidRequest>; 3] = Default::default();
+    for (_, world, entries, acm, cycles) in route_workloads() {
+        for r in record(&world, &entries, &acm, cycles).requests {
+            let route = avoid(&r, 1).route;
+            let k = match RouteEvent::try_from(route.event) {
+                Ok(RouteEvent::Planned | RouteEvent::Stall) => 0,
+                Ok(RouteEvent::NoRoute) => 1,
+                _ if route.status == RouteStatus::Planned.code() => 2,
+                _ => continue,
+            };
+            kinds[k].push(r);
+        }
+    }
+    kinds
 }
 
 pub const MAX_SNAPS: usize = 1024;
@@ -530,6 +611,7 @@ pub fn all_candidates_request(n: usize) -> AvoidRequest {
         away_s: 10.0,
         dynamic_violation: 0,
         _pad2: 0,
+        route: Default::default(),
     };
     for (i, e) in entries.iter().enumerate() {
         req.constraints[i] = *e;

@@ -16,16 +16,6 @@ use ipc_types::*;
 use serde_json::{json, Value};
 use std::time::Duration;
 
-/// Percentiles of a sample (nearest rank).
-fn pct(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(|a, b| a.total_cmp(b));
-    let i = ((p / 100.0) * v.len() as f64).ceil() as usize;
-    v[i.clamp(1, v.len()) - 1]
-}
-
 /// `timing.csv`'s header.
 const TIMING_HEADER: &str = "task,epoch,release_s,wake_latency_us,exec_us,response_us,deadline_miss,slip,start_us,out_us,inputs_dropped,input_late";
 
@@ -227,7 +217,7 @@ impl Recording<'_> {
                     .get(next)
                     .map(|v| crate::sim::geos(&self.table, v))
                     .unwrap_or([None; MAX_CONSTRAINTS]);
-                self.rec.row(&t, state, &g, false).map_err(io)?;
+                self.rec.row(&t, state, &g).map_err(io)?;
             } else if !have_t && lost {
                 self.rec.gap_row(next, state).map_err(io)?;
             } else {
@@ -400,7 +390,11 @@ fn recorder_summary(cfg: &RunConfig, rec: &mut Recorder, totals: TimingTotals) {
     } = totals;
     for (i, role) in Role::TASKS.iter().enumerate() {
         let [l, e, r] = &mut samples[i];
-        let summ = |v: &mut Vec<f64>| json!({"p50": pct(v, 50.0), "p99": pct(v, 99.0), "p999": pct(v, 99.9), "max": pct(v, 100.0)});
+        let summ = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            let p = |q: f64| crate::stats::percentile(v, q).unwrap_or(0.0);
+            json!({"p50": p(50.0), "p99": p(99.0), "p999": p(99.9), "max": p(100.0)})
+        };
         timing.insert(
             role.name().to_string(),
             json!({"cycles": l.len(), "wake_latency_us": summ(l), "exec_us": summ(e), "response_us": summ(r),
