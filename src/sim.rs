@@ -1,23 +1,27 @@
 //! `cmt sim`: the whole chain in one process, lock-step, deterministic (INTERFACES.md).
 //!
-//! Per cycle `k`, in the fixed order the testbed also keeps: timed ground commands due → ACM publishes
-//! epoch `k` → IVP publishes epoch `k` → detection (with the avoidance result due at `k`) → avoidance
-//! computes any request released at `k` (its result is held until its apply epoch) → the controller and
-//! plant consume detection's command for epoch `k` → the recorder writes the row.
+//! Per cycle `k`, the timed ground commands and faults due, then the roles of [`crate::topology`] in
+//! its cycle order ([`Role::CYCLE`]), each taking its inputs from, and publishing to, in-process links
+//! in place of the testbed's topics: ACM and IVP publish epoch `k`; detection steps on them (with the
+//! avoidance result due at `k`); avoidance computes any request released at `k` (its result is held
+//! until its apply epoch); the controller and plant follow detection's command for `k`; the recorder
+//! writes the row. Link faults act on the same links, at the same point, as in the testbed.
 
-use crate::faults::LinkFaults;
+use crate::faults::{FaultSpec, Faultable, IvpFaults, LinkFaults};
+use crate::inbox::{EpochInbox, Epoched};
 use crate::record::{Column, Recorder, RunInfo};
 use crate::scenario::{PlantSection, Scenario};
+use crate::topology::{self, Edge, Role};
 use cmt_acm::Acm;
 use cmt_core::geom::Geo;
 use cmt_core::table::Table;
-use cmt_core::{DetectConfig, Monitor};
+use cmt_core::{DetectConfig, DetectInput, DetectOutput, Monitor};
 use cmt_ivp::Ivp;
 use cmt_math::v3;
 use cmt_plant::{Plant, PlantConfig};
 use ipc_types::{
-    Controller, Event, EventKind, GroundCommand, Severity, VectorSet, DETECT_PERIOD_S,
-    MAX_CONSTRAINTS,
+    AcmCommand, AvoidRequest, AvoidResult, CmtCommand, Controller, Event, EventKind, GroundCommand,
+    PlantState, Severity, VectorSet, DETECT_PERIOD_S, MAX_CONSTRAINTS,
 };
 use std::path::Path;
 
@@ -177,67 +181,67 @@ pub fn run_info(sc: &Scenario) -> RunInfo {
     }
 }
 
-/// The links of the chain, each with its publisher's faults.
-struct SimLinks {
-    acm: LinkFaults<ipc_types::AcmCommand>,
-    ivp: LinkFaults<VectorSet>,
-    cmd: LinkFaults<ipc_types::CmtCommand>,
-    req: LinkFaults<ipc_types::AvoidRequest>,
-    res: LinkFaults<ipc_types::AvoidResult>,
+/// A link of the chain in process: its publisher's faults, then its consumer's epoch inbox.
+struct Link<T> {
+    faults: LinkFaults<T>,
+    inbox: EpochInbox<T>,
 }
 
-impl Default for SimLinks {
-    fn default() -> Self {
-        SimLinks {
-            acm: LinkFaults::new("acm"),
-            ivp: LinkFaults::new("ivp"),
-            cmd: LinkFaults::new("command"),
-            req: LinkFaults::new("avoid_request"),
-            res: LinkFaults::new("avoid_result"),
+impl<T: Faultable + Epoched> Link<T> {
+    fn new(e: &Edge<T>) -> Link<T> {
+        Link {
+            faults: LinkFaults::new(e.spec.link.unwrap_or(e.spec.topic)),
+            inbox: EpochInbox::default(),
+        }
+    }
+
+    /// Epoch `k`'s message through the link's faults (a sample for an epoch already run is of no use).
+    fn send(&mut self, m: T, k: u64) {
+        for x in self.faults.outgoing(m, k) {
+            self.inbox.put_from(x, k);
         }
     }
 }
 
-/// Run a scenario in one process and write the run directory.
-pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
-    let mut sv = Services::build(sc)?;
-    let mut rec = Recorder::create(out, run_info(sc))?;
-    let copy = out.join("scenario.toml");
-    std::fs::write(&copy, &sc.source).map_err(crate::record::io_at(&copy))?;
-    let n = cycles(sc);
-    let mut next_ground = 0usize;
-    let mut unexpected = Vec::new();
-    let mut pending_expect: Vec<(u64, Option<bool>, String)> = Vec::new();
-    let mut next_fault = 0usize;
-    let mut fl = SimLinks::default();
-    let mut ivp_faults = crate::faults::IvpFaults::default();
-    let mut acm_in = std::collections::BTreeMap::new();
-    let mut ivp_in = std::collections::BTreeMap::new();
-    let mut cmd_in = std::collections::BTreeMap::new();
-    let mut ctrl_in_force =
-        Controller::try_from(sv.monitor.detect.limits.active).unwrap_or(Controller::Rcs);
-    let mut results: Vec<ipc_types::AvoidResult> = Vec::new();
-    let mut avoid_seq = 0u64;
-    for k in 0..n {
+/// The scenario's timed ground commands and faults, and the replies the scenario expects.
+struct Timeline<'a> {
+    sc: &'a Scenario,
+    next_ground: usize,
+    next_fault: usize,
+    /// Commands sent and not yet answered: (seq, expected acceptance, text).
+    pending_expect: Vec<(u64, Option<bool>, String)>,
+    /// Replies that differed from the scenario's `expect`.
+    unexpected: Vec<String>,
+}
+
+impl Timeline<'_> {
+    /// The ground commands due at `k` (at most a cycle's worth; the rest wait for the next cycle).
+    fn ground_due(&mut self, k: u64) -> heapless::Vec<GroundCommand, 8> {
         let t = k as f64 * DETECT_PERIOD_S;
-        let mut due: heapless::Vec<GroundCommand, 8> = heapless::Vec::new();
-        while next_ground < sc.ground.len() && sc.ground[next_ground].t_s <= t + 1e-9 {
-            let g = &sc.ground[next_ground];
+        let ground = &self.sc.ground;
+        let mut due = heapless::Vec::new();
+        while self.next_ground < ground.len() && ground[self.next_ground].t_s <= t + 1e-9 {
+            let g = &ground[self.next_ground];
             let mut cmd = g.cmd;
-            cmd.seq = next_ground as u64 + 1;
+            cmd.seq = self.next_ground as u64 + 1;
             if due.push(cmd).is_err() {
                 break;
             }
-            pending_expect.push((cmd.seq, g.expect, g.text.clone()));
-            next_ground += 1;
+            self.pending_expect
+                .push((cmd.seq, g.expect, g.text.clone()));
+            self.next_ground += 1;
         }
-        // the fault timeline: link and IVP faults act here exactly as in the testbed's publishers
-        while next_fault < sc.faults.len() && sc.faults[next_fault].t_s <= t + 1e-9 {
-            let f = &sc.faults[next_fault].spec;
-            next_fault += 1;
-            let armed = f.kind.needs_processes()
-                || fl.acm.arm(f) | fl.ivp.arm(f) | fl.cmd.arm(f) | fl.req.arm(f) | fl.res.arm(f)
-                || ivp_faults.arm(f, k, &sv.ivp.vector_set(k, 0));
+        due
+    }
+
+    /// The faults due at `k`: armed on the chain where they act, each reported as an event.
+    fn faults_due(&mut self, k: u64, chain: &mut Chain, rec: &mut Recorder) -> std::io::Result<()> {
+        let t = k as f64 * DETECT_PERIOD_S;
+        let faults = &self.sc.faults;
+        while self.next_fault < faults.len() && faults[self.next_fault].t_s <= t + 1e-9 {
+            let f = &faults[self.next_fault].spec;
+            self.next_fault += 1;
+            let armed = f.kind.needs_processes() || chain.arm(f, k);
             let text = if f.kind.needs_processes() {
                 format!(
                     "fault {} not applicable in cmt sim (needs processes)",
@@ -250,77 +254,150 @@ pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
             };
             rec.event(&Event::new(k, Severity::WarningHi, EventKind::Fault, &text))?;
         }
-        for m in fl.acm.outgoing(sv.acm.step(k), k) {
-            if m.header.epoch >= k {
-                acm_in.insert(m.header.epoch, m);
+        Ok(())
+    }
+
+    /// Compare detection's replies with what the scenario expects of them.
+    fn check_replies(&mut self, k: u64, o: &DetectOutput) {
+        let t = k as f64 * DETECT_PERIOD_S;
+        for r in &o.replies {
+            let Some(pos) = self.pending_expect.iter().position(|p| p.0 == r.seq) else {
+                continue;
+            };
+            let (_, expect, text) = self.pending_expect.remove(pos);
+            let accepted = r.accepted == 1;
+            if expect.is_some_and(|e| e != accepted) {
+                self.unexpected.push(format!(
+                    "t={t}: `{text}` was {} ({}), expected {}",
+                    if accepted { "accepted" } else { "rejected" },
+                    r.reason.as_str(),
+                    if accepted { "reject" } else { "accept" }
+                ));
             }
         }
-        let v = ivp_faults.apply(sv.ivp.step(k), k);
-        for m in fl.ivp.outgoing(v, k) {
-            if m.header.epoch >= k {
-                ivp_in.insert(m.header.epoch, m);
-            }
+    }
+}
+
+/// The chain of one run: the services, and the links between them (the topology's edges, in
+/// process). Each role's step takes its inputs from its links and publishes to them.
+struct Chain {
+    sv: Services,
+    acm: Link<AcmCommand>,
+    ivp: Link<VectorSet>,
+    ivp_faults: IvpFaults,
+    cmd: Link<CmtCommand>,
+    req: LinkFaults<AvoidRequest>,
+    res: LinkFaults<AvoidResult>,
+    /// Avoidance results by the epoch they apply at.
+    results: EpochInbox<AvoidResult>,
+    avoid_seq: u64,
+    /// The controller the plant follows: the one the last command named.
+    controller: Controller,
+}
+
+/// What the roles of one cycle hand on within it.
+#[derive(Default)]
+struct Cycle {
+    /// IVP's vectors of the epoch, as detection received them.
+    vectors: Option<VectorSet>,
+    detected: Option<DetectOutput>,
+    /// Avoidance requests released this cycle, as they left the link.
+    requests: Vec<AvoidRequest>,
+    plant: Option<PlantState>,
+}
+
+impl Chain {
+    fn new(sv: Services) -> Chain {
+        let controller =
+            Controller::try_from(sv.monitor.detect.limits.active).unwrap_or(Controller::Rcs);
+        let link = |e: &topology::EdgeSpec| e.link.unwrap_or(e.topic);
+        Chain {
+            sv,
+            acm: Link::new(&topology::ACM),
+            ivp: Link::new(&topology::VECTORS),
+            ivp_faults: IvpFaults::default(),
+            cmd: Link::new(&topology::COMMAND),
+            req: LinkFaults::new(link(&topology::AVOID_REQUEST.spec)),
+            res: LinkFaults::new(link(&topology::AVOID_RESULT.spec)),
+            results: EpochInbox::default(),
+            avoid_seq: 0,
+            controller,
         }
-        let acm = acm_in.remove(&k);
-        let vectors_in = ivp_in.remove(&k);
-        let due_result = results
-            .iter()
-            .rposition(|r| r.apply_epoch == k)
-            .map(|i| results[i]);
-        results.retain(|r| r.apply_epoch > k);
-        let o = sv.monitor.detect.step(&cmt_core::DetectInput {
+    }
+
+    /// Arm a fault on the links (or IVP) it concerns; whether any.
+    fn arm(&mut self, f: &FaultSpec, k: u64) -> bool {
+        self.acm.faults.arm(f)
+            | self.ivp.faults.arm(f)
+            | self.cmd.faults.arm(f)
+            | self.req.arm(f)
+            | self.res.arm(f)
+            || self.ivp_faults.arm(f, k, &self.sv.ivp.vector_set(k, 0))
+    }
+
+    fn acm(&mut self, k: u64) {
+        let m = self.sv.acm.step(k);
+        self.acm.send(m, k);
+    }
+
+    fn ivp(&mut self, k: u64) {
+        let v = self.ivp_faults.apply(self.sv.ivp.step(k), k);
+        self.ivp.send(v, k);
+    }
+
+    fn detect(&mut self, k: u64, ground: &[GroundCommand], cy: &mut Cycle) {
+        let acm = self.acm.inbox.take(k);
+        cy.vectors = self.ivp.inbox.take(k);
+        let avoid = self.results.take(k);
+        let o = self.sv.monitor.detect.step(&DetectInput {
             epoch: k,
             acm: acm.as_ref(),
-            vectors: vectors_in.as_ref(),
-            avoid: due_result.as_ref(),
-            ground: &due,
+            vectors: cy.vectors.as_ref(),
+            avoid: avoid.as_ref(),
+            ground,
         });
         if let Some(req) = &o.request {
-            for r in fl.req.outgoing(*req, k) {
-                avoid_seq += 1;
-                let res = cmt_core::avoid::avoid(&r, avoid_seq);
-                results.extend(fl.res.outgoing(res, k));
+            cy.requests = self.req.outgoing(*req, k);
+        }
+        self.cmd.send(o.cmd, k);
+        cy.detected = Some(o);
+    }
+
+    fn avoid(&mut self, k: u64, cy: &Cycle) {
+        for r in &cy.requests {
+            self.avoid_seq += 1;
+            let res = cmt_core::avoid::avoid(r, self.avoid_seq);
+            for x in self.res.outgoing(res, k) {
+                self.results.put_at(x.apply_epoch, x);
             }
         }
-        let vectors = vectors_in.unwrap_or_else(|| sv.ivp.vector_set(k, 0));
-        for r in &o.replies {
-            if let Some(pos) = pending_expect.iter().position(|p| p.0 == r.seq) {
-                let (_, expect, text) = pending_expect.remove(pos);
-                if let Some(e) = expect {
-                    if e != (r.accepted == 1) {
-                        unexpected.push(format!(
-                            "t={t}: `{text}` was {} ({}), expected {}",
-                            if r.accepted == 1 {
-                                "accepted"
-                            } else {
-                                "rejected"
-                            },
-                            r.reason.as_str(),
-                            if e { "accept" } else { "reject" }
-                        ));
-                    }
-                }
-            }
-        }
-        for c in fl.cmd.outgoing(o.cmd, k) {
-            if c.header.epoch >= k {
-                cmd_in.insert(c.header.epoch, c);
-            }
-        }
-        let cmd = cmd_in.remove(&k);
-        // the controller follows the command with the controller it names (the same rule as the
-        // testbed's plant process: nothing but the command crosses the link)
-        let plant_state = sv.plant.as_mut().map(|p| match &cmd {
+    }
+
+    /// The controller follows the command with the controller it names (the same rule as the
+    /// testbed's plant process: nothing but the command crosses the link).
+    fn plant(&mut self, k: u64, cy: &mut Cycle) {
+        let cmd = self.cmd.inbox.take(k);
+        let controller = &mut self.controller;
+        cy.plant = self.sv.plant.as_mut().map(|p| match &cmd {
             Some(c) => {
                 if let Ok(ctrl) = Controller::try_from(c.controller) {
-                    ctrl_in_force = ctrl;
+                    *controller = ctrl;
                 }
-                p.step(c, ctrl_in_force)
+                p.step(c, *controller)
             }
             None => p.step_missing(k),
         });
-        let g = geos(&sv.monitor.detect.table, &vectors);
-        rec.row(&o.telemetry, plant_state.as_ref(), &g)?;
+    }
+
+    /// The row of cycle `k` and its events (a cycle without detection's output is a gap row, as in
+    /// the testbed).
+    fn record(&self, k: u64, cy: &Cycle, rec: &mut Recorder) -> std::io::Result<()> {
+        let Some(o) = &cy.detected else {
+            return rec.gap_row(k, cy.plant.as_ref());
+        };
+        let vectors = cy.vectors.unwrap_or_else(|| self.sv.ivp.vector_set(k, 0));
+        let g = geos(&self.sv.monitor.detect.table, &vectors);
+        rec.row(&o.telemetry, cy.plant.as_ref(), &g)?;
         for e in &o.events {
             rec.event(e)?;
         }
@@ -333,7 +410,44 @@ pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
                 &format!("{} events of this cycle were dropped", o.events_dropped),
             ))?;
         }
+        Ok(())
     }
+}
+
+/// Run a scenario in one process and write the run directory.
+pub fn simulate(sc: &Scenario, out: &Path) -> Result<SimOutcome, SimError> {
+    let mut chain = Chain::new(Services::build(sc)?);
+    let mut rec = Recorder::create(out, run_info(sc))?;
+    let copy = out.join("scenario.toml");
+    std::fs::write(&copy, &sc.source).map_err(crate::record::io_at(&copy))?;
+    let n = cycles(sc);
+    let mut timeline = Timeline {
+        sc,
+        next_ground: 0,
+        next_fault: 0,
+        pending_expect: Vec::new(),
+        unexpected: Vec::new(),
+    };
+    for k in 0..n {
+        let due = timeline.ground_due(k);
+        // the fault timeline: link and IVP faults act here exactly as in the testbed's publishers
+        timeline.faults_due(k, &mut chain, &mut rec)?;
+        let mut cy = Cycle::default();
+        for role in Role::CYCLE {
+            match role {
+                Role::Acm => chain.acm(k),
+                Role::Ivp => chain.ivp(k),
+                Role::Detect => chain.detect(k, &due, &mut cy),
+                Role::Avoid => chain.avoid(k, &cy),
+                Role::Plant => chain.plant(k, &mut cy),
+                Role::Recorder => chain.record(k, &cy, &mut rec)?,
+            }
+        }
+        if let Some(o) = &cy.detected {
+            timeline.check_replies(k, o);
+        }
+    }
+    let unexpected = timeline.unexpected;
     for u in &unexpected {
         rec.event(&Event::new(
             n.saturating_sub(1),
