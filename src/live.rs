@@ -516,10 +516,10 @@ impl View {
                 })
                 .collect();
             let order = |n: &str| {
-                crate::testbed::SERVICES
+                crate::topology::Role::START
                     .iter()
                     .rev()
-                    .position(|s| *s == n)
+                    .position(|r| r.name() == n)
                     .unwrap_or(usize::MAX)
             };
             procs.sort_by_key(|p| (order(&p.name), p.name.clone()));

@@ -452,7 +452,11 @@ fn nearest_line(view: &View, color: bool) -> String {
 /// The tasks in their usual order.
 pub(super) fn tasks(view: &View) -> Vec<&super::Task> {
     let mut tasks: Vec<&super::Task> = view.tasks.iter().collect();
-    let order = |n: &str| crate::testbed::TASKS.iter().position(|t| *t == n);
+    let order = |n: &str| {
+        crate::topology::Role::TASKS
+            .iter()
+            .position(|r| r.name() == n)
+    };
     tasks.sort_by_key(|t| order(&t.name));
     tasks
 }
