@@ -17,26 +17,11 @@ fn setup() -> (World, ConstRate, Detection) {
         r0: exp_rot(&(Vec3::y() * (-20.0 * d))),
         w: Vec3::new(0.0, -0.5 * d, 0.0),
     };
-    let (i, b) = world.names();
-    let mut table = Table::new();
-    table
-        .add(
-            &entry("K", "Z", "X", 30.0, 0.0, 0.0),
-            &NameLists {
-                inertial: &i,
-                body: &b,
-            },
-        )
-        .unwrap();
-    let det = Detection::new(
-        DetectConfig {
-            table,
-            limits: limits_rcs(),
-            params: CmtParams::default(),
-        },
+    let det = detection(
+        &world,
+        &[entry("K", "Z", "X", 30.0, 0.0, 0.0)],
         acm.at(0).state,
-    )
-    .unwrap();
+    );
     (world, acm, det)
 }
 

@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 use cmt_core::table::{NameLists, Table};
-use cmt_core::{DetectConfig, Monitor};
+use cmt_core::{DetectConfig, Detection, Monitor};
 use cmt_math::{arr, exp_rot, quat, rot, v3, Rot, Vec3};
 use ipc_types::*;
 
@@ -109,4 +109,27 @@ pub fn min_sep_between(run: &Run, c: &dyn Fn(f64) -> Vec3, b: &Vec3, sub: usize)
         }
     }
     m
+}
+
+/// A detection task of `entries` over `world`'s names (RCS limits, default parameters), starting at
+/// `initial`.
+pub fn detection(world: &World, entries: &[ConstraintEntry], initial: AttitudeState) -> Detection {
+    let (i, b) = world.names();
+    let nl = NameLists {
+        inertial: &i,
+        body: &b,
+    };
+    let mut table = Table::new();
+    for e in entries {
+        table.add(e, &nl).unwrap();
+    }
+    Detection::new(
+        DetectConfig {
+            table,
+            limits: limits_rcs(),
+            params: CmtParams::default(),
+        },
+        initial,
+    )
+    .unwrap()
 }

@@ -663,26 +663,11 @@ fn a_timed_check_counts_the_budget_cmt_has_spent_not_only_acms_path() {
         r0: exp_rot(&(Vec3::y() * -0.3)),
         w: Vec3::zeros(),
     };
-    let (i, b) = world.names();
-    let mut table = Table::new();
-    table
-        .add(
-            &entry("KT", "Z", "X", half, 60.0, 0.0),
-            &NameLists {
-                inertial: &i,
-                body: &b,
-            },
-        )
-        .unwrap();
-    let mut det = Detection::new(
-        DetectConfig {
-            table,
-            limits: limits_rcs(),
-            params: CmtParams::default(),
-        },
+    let mut det = detection(
+        &world,
+        &[entry("KT", "Z", "X", half, 60.0, 0.0)],
         acm.at(0).state,
-    )
-    .unwrap();
+    );
     let step = |det: &mut Detection, k: u64| {
         let (a, v) = (acm.at(k), world.vectors(k));
         det.step(&DetectInput {
