@@ -951,8 +951,8 @@ fn orientation(geo: &Geo, e: &Eval, r: &Rot, goal: &Rot, tau: f64) -> i32 {
 /// Are cones `a` and `b` one obstacle for the flow field ([design])? Two cones on the same body vector
 /// whose caps overlap, or leave a gap narrower than `a`'s near distance, are passed round as their union:
 /// the body vector must circulate both in the same sense about their own axes, or the two flows meet
-/// head-on in a cusp of the union and hold it there (campaign case 4: Table 2's cones A and B latched
-/// −1 and +1, CMT stalled 1 mrad from both edges for 1000 s, 2.1 rad from its goal).
+/// head-on in a cusp of the union and hold it there, 1 mrad from both edges at almost no rate
+/// (`a_cone_joining_a_latched_one_on_the_same_body_vector_takes_its_orientation`).
 /// `e` is `a` evaluated at `s`.
 fn joined(ctx: &Ctx, a: &Active, e: &Eval, b: &Active, s: &PathState) -> bool {
     if a.idx == b.idx || (a.geo.b - b.geo.b).norm() > 1e-12 {
@@ -1097,11 +1097,10 @@ impl Ctx {
     /// within reach too ([design]): reach is a cone's near distance plus ½|ω|²/α_min, how far the body
     /// vector still travels while the whole rate is stopped. With two cones about, the rate can no
     /// longer be shed along one cone's escape axis (that may lead into the other), only against the
-    /// motion, so a cone further than its own near distance can already be too close. Campaign case
-    /// 1624 (RWA): sliding along K2's edge near the rate limit into its cusp with K4, K4 became near
-    /// 101 mrad away with 122 mrad needed to stop, and was entered by 5.7 mrad; case 4137 (RWA): a
-    /// Circulate command was accepted 42 mrad from timed K1 at 2.75 mrad/s with hard K4 51 mrad away,
-    /// neither within its near distance, and K1 was overrun by 5.9 s.
+    /// motion, so a cone further than its own near distance can already be too close: sliding along one
+    /// cone's edge near the rate limit into its cusp with another, the second is beyond its near
+    /// distance yet nearer than the rate takes to stop (the findings `case-001624`, `case-004137` of
+    /// `fixed_campaign_findings_hold`).
     #[cfg(test)]
     pub(crate) fn crowded_reach(&self, s: &PathState) -> u32 {
         self.crowded(&self.cones_at(s), &s.w)

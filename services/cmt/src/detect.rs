@@ -1102,7 +1102,7 @@ impl Detection {
     /// outside all of them with the keep and follow margins to spare ([`Ctx::jointly_unsaved`]).
     /// The per-cone test (stopping distance along each cone's own escape axis) misses a body vector
     /// heading for the narrow gap between two cones, where stopping short of one pushes it into the
-    /// other: campaign case 5857, engaged 50 mrad from K3 with K1 6.5 mrad away across a 2.3 mrad gap.
+    /// other (the finding `case-005857` of `fixed_campaign_findings_hold`: a 2.3 mrad gap).
     fn joint_imminent(
         &self,
         evals: &[ConsEval],
@@ -1139,9 +1139,9 @@ impl Detection {
     /// distance the rate takes to stop at the smallest acceleration); one cone alone is the closed-form
     /// tests' case. The closed forms of SPEC §4 see one cone and a straight exit; they know neither the
     /// cones that slow an exit or take a share of the escape nor the time it takes to turn the rate
-    /// round. Campaign case 766 (RWA) engaged with ACM's 4 s state already inside a timed cone whose exit
-    /// a hard cone blocked, and spent 130 s of 85 inside; case 2968 (RWA, two hard cones on two body
-    /// vectors) engaged 9.5 mrad from K1 and entered it by 4.75 mrad.
+    /// round: a timed cone whose exit a hard cone blocks
+    /// (`a_timed_cone_whose_exit_a_hard_cone_blocks_is_imminent_sooner`), or two hard cones on two
+    /// body vectors whose escapes conflict.
     fn rollout_imminent(
         &self,
         evals: &[ConsEval],

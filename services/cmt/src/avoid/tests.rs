@@ -837,7 +837,7 @@ fn a_clear_or_circulate_command_must_leave_the_accept_margin_of_a_timed_cone_unu
 
 #[test]
 fn leaving_a_timed_cone_toward_a_near_hard_cone_nulls_the_rate_instead_of_turning_it_round() {
-    // campaign case 2680 in one plane: b 0.3 mrad inside a timed cone whose exit points at a hard cone
+    // in one plane: b 0.3 mrad inside a timed cone whose exit points at a hard cone
     // 5 mrad away, leaving toward it at 0.3 mrad/s. The full brake the hard cone alone asks for turns
     // the motion round within the cycle and carries b back in (0.7 mrad/s of RCS braking over 2 s);
     // alternating with the exit every cycle, that was a limit cycle on the timed cone's edge, 69.4 s
@@ -876,9 +876,10 @@ fn rwa() -> (Ellipsoid, Ellipsoid) {
     )
 }
 
-/// Campaign case 1624 in small: b slides along a hard cone's edge (2 mrad out, rotating about the
-/// cone's axis) at `v` rad/s with RWA limits (its smallest acceleration on every axis) toward a second
-/// hard cone whose edge is `m` rad from b; the context and the state.
+/// The cusp of two hard cones in small (finding `case-001624`): b slides along a hard cone's edge
+/// (2 mrad out, rotating about the cone's axis) at `v` rad/s with RWA limits (its smallest
+/// acceleration on every axis) toward a second hard cone whose edge is `m` rad from b; the context
+/// and the state.
 fn sliding_into_a_cusp(v: f64, m: f64) -> (Ctx, PathState) {
     let (out, az) = (0.3f64, 0.6f64);
     let b = from_z(0.502);
