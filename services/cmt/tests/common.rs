@@ -60,15 +60,7 @@ pub fn run(
     acm: &dyn Fn(u64) -> AcmCommand,
     cycles: u64,
 ) -> Run {
-    let (i, b) = world.names();
-    let nl = NameLists {
-        inertial: &i,
-        body: &b,
-    };
-    let mut table = Table::new();
-    for e in entries {
-        table.add(e, &nl).unwrap();
-    }
+    let table = table(world, entries);
     let a0 = acm(0);
     let mut m = Monitor::new(
         DetectConfig {
@@ -111,9 +103,8 @@ pub fn min_sep_between(run: &Run, c: &dyn Fn(f64) -> Vec3, b: &Vec3, sub: usize)
     m
 }
 
-/// A detection task of `entries` over `world`'s names (RCS limits, default parameters), starting at
-/// `initial`.
-pub fn detection(world: &World, entries: &[ConstraintEntry], initial: AttitudeState) -> Detection {
+/// The constraint table of `entries` over `world`'s names.
+pub fn table(world: &World, entries: &[ConstraintEntry]) -> Table {
     let (i, b) = world.names();
     let nl = NameLists {
         inertial: &i,
@@ -123,6 +114,13 @@ pub fn detection(world: &World, entries: &[ConstraintEntry], initial: AttitudeSt
     for e in entries {
         table.add(e, &nl).unwrap();
     }
+    table
+}
+
+/// A detection task of `entries` over `world`'s names (RCS limits, default parameters), starting at
+/// `initial`.
+pub fn detection(world: &World, entries: &[ConstraintEntry], initial: AttitudeState) -> Detection {
+    let table = table(world, entries);
     Detection::new(
         DetectConfig {
             table,
