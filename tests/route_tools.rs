@@ -174,17 +174,8 @@ fn tool_generation_times() {
 #[ignore = "tool: timing"]
 fn tool_full_budget_search_time() {
     use cmt_core::avoid::follow::{PLAN_BUDGET, ROUTE_CLEARANCE};
-    use cmt_math::{exp_rot, Rot, Vec3};
-    let belt: Vec<Cone> = (0..10)
-        .map(|k| Cone {
-            c: exp_rot(&(Vec3::z() * (k as f64 * std::f64::consts::PI / 5.0))) * Vec3::x(),
-            b: Vec3::x(),
-            half: 22f64.to_radians(),
-        })
-        .collect();
+    let (belt, start, goal) = cmt_core::workload::budget_belt();
     let space = Space::new(&belt);
-    let start = Rot::rotation_between(&Vec3::x(), &Vec3::z()).unwrap();
-    let goal = Rot::rotation_between(&Vec3::x(), &-Vec3::z()).unwrap();
     for _ in 0..3 {
         let mut b = Budget::new(PLAN_BUDGET);
         let t0 = std::time::Instant::now();

@@ -48,12 +48,11 @@ use std::time::{Duration, Instant};
 
 use cmt_core::avoid::avoid;
 use cmt_core::avoid::follow::{PLAN_BUDGET, ROUTE_CLEARANCE};
-use cmt_core::route::{search_level, Budget, Cone, LevelOutcome, Space};
+use cmt_core::route::{search_level, Budget, LevelOutcome, Space};
 use cmt_core::workload::{
-    all_candidates_request, cases, classify, record, route_requests, timed_lens, ConstRate, Snap,
-    NS, ROUTE_KINDS,
+    all_candidates_request, budget_belt, cases, classify, record, route_requests, timed_lens,
+    ConstRate, Snap, NS, ROUTE_KINDS,
 };
-use cmt_math::exp_rot;
 use cmt_math::{Rot, Vec3};
 use criterion::measurement::WallTime;
 use criterion::{
@@ -297,23 +296,12 @@ fn avoid_route(c: &mut Criterion) {
     route_search_budget(c);
 }
 
-/// One lattice search that spends its whole budget ([`PLAN_BUDGET`] units at π/64): a belt of ten
-/// overlapping 22° cones round the equator for body vector x, the start pointing x north and the goal
-/// south, so both ends' components are half the sphere's directions times every twist. The most a
-/// search can cost; a plan makes at most two, a cycle at most three (docs/DESIGN.md).
+/// One lattice search that spends its whole budget ([`PLAN_BUDGET`] units at π/64) on
+/// `workload::budget_belt`: the most a search can cost; a plan makes at most two, a cycle at most
+/// three (docs/DESIGN.md).
 fn route_search_budget(c: &mut Criterion) {
-    let belt: Vec<Cone> = (0..10)
-        .map(|k| Cone {
-            c: exp_rot(&(Vec3::z() * (k as f64 * std::f64::consts::PI / 5.0))) * Vec3::x(),
-            b: Vec3::x(),
-            half: 22f64.to_radians(),
-        })
-        .collect();
+    let (belt, start, goal) = budget_belt();
     let space = Space::new(&belt);
-    let (start, goal) = (
-        Rot::rotation_between(&Vec3::x(), &Vec3::z()).unwrap(),
-        Rot::rotation_between(&Vec3::x(), &-Vec3::z()).unwrap(),
-    );
     let run = || {
         let mut b = Budget::new(PLAN_BUDGET);
         let out = search_level(&space, &start, &goal, 64, ROUTE_CLEARANCE, &mut b);

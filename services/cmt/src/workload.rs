@@ -379,8 +379,8 @@ pub fn route_requests() -> [Vec<AvoidRequest>; 3] {
 
 pub const MAX_SNAPS: usize = 1024;
 
-/// Run detection and avoidance lock-step exactly as `Monitor::step` does, recording snapshots.
-pub fn record(world: &World, entries: &[ConstraintEntry], acm: &ConstRate, cycles: u64) -> Trace {
+/// The constraint table of `entries` over `world`'s names (entries the workloads know to be valid).
+pub fn table_of(world: &World, entries: &[ConstraintEntry]) -> Table {
     let (i, b) = world.names();
     let nl = NameLists {
         inertial: &i,
@@ -390,6 +390,30 @@ pub fn record(world: &World, entries: &[ConstraintEntry], acm: &ConstRate, cycle
     for e in entries {
         table.add(e, &nl).unwrap();
     }
+    table
+}
+
+/// The most one lattice search can cost: a belt of ten overlapping 22° cones round the equator for
+/// body vector x, the start pointing x north and the goal south, so both ends' components are half
+/// the sphere's directions times every twist. (cones, start, goal)
+pub fn budget_belt() -> (Vec<crate::route::Cone>, Rot, Rot) {
+    let belt = (0..10)
+        .map(|k| crate::route::Cone {
+            c: exp_rot(&(Vec3::z() * (k as f64 * std::f64::consts::PI / 5.0))) * Vec3::x(),
+            b: Vec3::x(),
+            half: 22f64.to_radians(),
+        })
+        .collect();
+    (
+        belt,
+        Rot::rotation_between(&Vec3::x(), &Vec3::z()).unwrap(),
+        Rot::rotation_between(&Vec3::x(), &-Vec3::z()).unwrap(),
+    )
+}
+
+/// Run detection and avoidance lock-step exactly as `Monitor::step` does, recording snapshots.
+pub fn record(world: &World, entries: &[ConstraintEntry], acm: &ConstRate, cycles: u64) -> Trace {
+    let table = table_of(world, entries);
     let mut det = Detection::new(
         DetectConfig {
             table,

@@ -2,7 +2,6 @@
 // the monitor alone.
 #![allow(dead_code)]
 
-use cmt_core::table::{NameLists, Table};
 use cmt_core::{DetectConfig, Detection, Monitor};
 use cmt_math::{arr, exp_rot, quat, rot, v3, Rot, Vec3};
 use ipc_types::*;
@@ -60,7 +59,7 @@ pub fn run(
     acm: &dyn Fn(u64) -> AcmCommand,
     cycles: u64,
 ) -> Run {
-    let table = table(world, entries);
+    let table = cmt_core::workload::table_of(world, entries);
     let a0 = acm(0);
     let mut m = Monitor::new(
         DetectConfig {
@@ -103,24 +102,10 @@ pub fn min_sep_between(run: &Run, c: &dyn Fn(f64) -> Vec3, b: &Vec3, sub: usize)
     m
 }
 
-/// The constraint table of `entries` over `world`'s names.
-pub fn table(world: &World, entries: &[ConstraintEntry]) -> Table {
-    let (i, b) = world.names();
-    let nl = NameLists {
-        inertial: &i,
-        body: &b,
-    };
-    let mut table = Table::new();
-    for e in entries {
-        table.add(e, &nl).unwrap();
-    }
-    table
-}
-
 /// A detection task of `entries` over `world`'s names (RCS limits, default parameters), starting at
 /// `initial`.
 pub fn detection(world: &World, entries: &[ConstraintEntry], initial: AttitudeState) -> Detection {
-    let table = table(world, entries);
+    let table = cmt_core::workload::table_of(world, entries);
     Detection::new(
         DetectConfig {
             table,
