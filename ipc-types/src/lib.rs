@@ -691,7 +691,7 @@ pub struct ConstraintRuntime {
 /// each avoidance result to the next request, as the latches and the DROP/KEEP timer do, so avoidance
 /// keeps no state of its own and a restarted avoidance process continues on the same route.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("cmt.Route.v1")]
+#[type_name("cmt.Route.v2")]
 #[repr(C)]
 pub struct Route {
     /// [`RouteStatus`] code.
@@ -726,14 +726,17 @@ pub struct Route {
     /// Work units the last plan took, and the lattice level its route was found on (0 = direct).
     pub work: u32,
     pub level: u32,
-    /// 1 when the route passes through timed cones (within their remaining time).
-    pub through_timed: u32,
-    pub _pad: u32,
+    /// Timed cones the route may pass through, within their remaining time (bit `i`: table slot
+    /// `i`); the route's legs keep every other AVOID cone out.
+    pub timed_passable: u32,
+    /// Timed cones whose pass failed while this route was followed (avoidance had to escape from
+    /// one it was to pass): later plans keep them out while another route exists.
+    pub timed_refused: u32,
 }
 
 /// Detection → avoidance: everything one avoidance computation needs (avoidance keeps no state).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("cmt.AvoidRequest.v2")]
+#[type_name("cmt.AvoidRequest.v3")]
 #[repr(C)]
 pub struct AvoidRequest {
     /// Epoch of release.
@@ -772,7 +775,7 @@ pub struct Latch {
 
 /// Avoidance → detection: one acceleration command for the 2 s interval starting at `apply_epoch`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("cmt.AvoidResult.v2")]
+#[type_name("cmt.AvoidResult.v3")]
 #[repr(C)]
 pub struct AvoidResult {
     pub header: Header,
@@ -938,7 +941,7 @@ pub struct DetectTelemetry {
 /// Everything detection needs to resume after a restart, published every cycle (history 1) so a
 /// restarted detection process continues where the killed one stopped.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("cmt.DetectCheckpoint.v3")]
+#[type_name("cmt.DetectCheckpoint.v4")]
 #[repr(C)]
 pub struct DetectCheckpoint {
     /// Epoch of the last cycle stepped.

@@ -21,6 +21,11 @@ pub const PLAN_BUDGET: u64 = 40_000;
 /// out when it is shorter by this factor.
 pub const TIMED_SHORTCUT: f64 = 1.3;
 
+/// A plan may pass a timed cone only when the time it needs inside is at most this share of the time
+/// left; the route followed is re-planned once it needs more than all of it (the gap between the two
+/// keeps a route planned at the limit from being re-planned the next cycle).
+pub const PASS_SHARE: f64 = 0.8;
+
 /// A waypoint this close to the predicted state counts as reached, rad.
 pub const SWITCH_DIST: f64 = 0.005;
 
@@ -75,22 +80,40 @@ fn t_of(epoch: u64) -> f64 {
     epoch as f64 * ipc_types::DETECT_PERIOD_S
 }
 
-/// The cones at the state's epoch: every AVOID cone (timed ones too) and the hard ones alone.
-fn spaces(ctx: &Ctx, s: &PathState) -> (Space, Space) {
-    let mut all: HVec<Cone, MAX_CONSTRAINTS> = HVec::new();
-    let mut hard: HVec<Cone, MAX_CONSTRAINTS> = HVec::new();
-    for c in &ctx.active {
-        let cone = Cone {
+/// Bit of table slot `idx` in a route's timed-cone masks.
+fn bit(idx: usize) -> u32 {
+    1 << idx
+}
+
+/// Every timed AVOID cone (bits by table slot).
+fn timed_mask(ctx: &Ctx) -> u32 {
+    ctx.active
+        .iter()
+        .filter(|c| c.timed)
+        .fold(0, |m, c| m | bit(c.idx))
+}
+
+/// The timed cones CMT's state is inside.
+fn inside_mask(ctx: &Ctx, s: &PathState) -> u32 {
+    ctx.active
+        .iter()
+        .filter(|c| c.timed && c.geo.theta(&s.r, s.tau) < c.geo.half_angle)
+        .fold(0, |m, c| m | bit(c.idx))
+}
+
+/// The cones at the state's epoch: every AVOID cone but the timed ones of `passable`.
+fn around_all_but(ctx: &Ctx, s: &PathState, passable: u32) -> Space {
+    let cones: HVec<Cone, MAX_CONSTRAINTS> = ctx
+        .active
+        .iter()
+        .filter(|c| !(c.timed && passable & bit(c.idx) != 0))
+        .map(|c| Cone {
             c: c.geo.c_at(s.tau),
             b: c.geo.b,
             half: c.geo.half_angle,
-        };
-        let _ = all.push(cone);
-        if !c.timed {
-            let _ = hard.push(cone);
-        }
-    }
-    (Space::new(&all), Space::new(&hard))
+        })
+        .collect();
+    Space::new(&cones)
 }
 
 /// Fingerprint of the cones planned around: slot, body vector, celestial rate, size and type of each
@@ -123,6 +146,14 @@ fn points(r: &Route) -> HVec<Rot, { route::MAX_WAYPOINTS + 1 }> {
         .collect();
     let _ = out.push(rot(&r.goal_q));
     out
+}
+
+/// A route's points: `start`, the waypoints, `goal`.
+fn with_ends(start: &Rot, waypoints: &[Rot], goal: &Rot) -> HVec<Rot, { route::MAX_WAYPOINTS + 2 }> {
+    core::iter::once(*start)
+        .chain(waypoints.iter().copied())
+        .chain(core::iter::once(*goal))
+        .collect()
 }
 
 /// Length of the route from point `from` (an index of [`points`]) to the goal, rad.
@@ -159,7 +190,8 @@ pub fn update(
             note: String::new(),
         };
     }
-    let (all, hard) = spaces(ctx, start);
+    let all = around_all_but(ctx, start, 0);
+    let hard = around_all_but(ctx, start, timed_mask(ctx));
     let cx = PlanCx {
         ctx,
         start,
@@ -174,11 +206,15 @@ pub fn update(
     r.event = RouteEvent::None.code();
     r.goal_q = quat(&goal.r);
     let mut note = String::new();
+    // what would be left of the route from this state had the goal stood still: the progress watch
+    // counts CMT's own progress, not the goal's drift
+    let still = left_as_planned(&cx, prev);
     if let Some(why) = cx.replan_reason(prev, &mut r, &mut note) {
         cx.plan(&mut r, 0, &why, &mut note);
     }
     advance(&cx.space_of(&r), start, &mut r);
-    if let Some(why) = stalled(&mut r, epoch, goal_moved(prev, goal), ctx.p.goal_tolerance) {
+    let drift = still.map_or(0.0, |l| r.left - l);
+    if let Some(why) = stalled(&mut r, epoch, drift, ctx.p.goal_tolerance) {
         cx.after_stall(&mut r, &why, &mut note);
     }
     let target = if r.status == RouteStatus::Planned.code() && r.next < r.n_waypoints {
@@ -197,6 +233,16 @@ pub fn update(
         target,
         note,
     }
+}
+
+/// What would be left of the previous cycle's route, to its own goal, from CMT's state now (`None`
+/// without a planned route).
+fn left_as_planned(cx: &PlanCx, prev: &Route) -> Option<f64> {
+    (prev.status == RouteStatus::Planned.code()).then(|| {
+        let mut r = *prev;
+        advance(&cx.space_of(prev), cx.start, &mut r);
+        r.left
+    })
 }
 
 /// How far the goal moved since the route's last cycle, rad (0 before the first).
@@ -219,8 +265,15 @@ impl PlanCx<'_> {
         let since_plan = t_of(self.epoch.saturating_sub(prev.planned_epoch));
         match RouteStatus::try_from(prev.status).unwrap_or(RouteStatus::None) {
             RouteStatus::None => Some("avoidance engaged".into()),
-            _ if prev.cones != self.fp => Some("the constraints changed".into()),
+            _ if prev.cones != self.fp => {
+                // table slots may have been reused: what failed before says nothing now
+                r.timed_refused = 0;
+                Some("the constraints changed".into())
+            }
             RouteStatus::Planned => {
+                if let Some(why) = self.pass_failed(prev, r) {
+                    return Some(why);
+                }
                 let space = self.space_of(r);
                 let mut work = 0;
                 if moving && !still_clear(&space, &points(prev), r.next as usize, &mut work) {
@@ -228,7 +281,7 @@ impl PlanCx<'_> {
                 } else if moved > 0.0 && !self.follow_goal(&space, r, note) {
                     Some("the goal moved off the route".into())
                 } else {
-                    None
+                    self.pass_overruns(r)
                 }
             }
             // no route, or none known: looked for again now and then while something moves, or
@@ -297,14 +350,44 @@ impl PlanCx<'_> {
         advance(&self.space_of(r), self.start, r);
     }
 
-    /// The cones a planned route was planned around: all of them, or the hard ones for a route through
-    /// timed cones.
+    /// The cones a planned route was planned around: every AVOID cone but the timed ones it may pass.
     fn space_of(&self, r: &Route) -> Space {
-        if r.through_timed != 0 {
-            self.hard.clone()
-        } else {
+        if r.timed_passable == 0 {
             self.all.clone()
+        } else {
+            around_all_but(self.ctx, self.start, r.timed_passable)
         }
+    }
+
+    /// Did the pass through a timed cone fail? Avoidance escaped (the last result's mode) while CMT is
+    /// inside a timed cone the route was to pass: the local laws could not cross it within its time,
+    /// whatever the plan's estimate said. That cone is refused (later plans keep it out while another
+    /// route exists) and the route planned afresh.
+    fn pass_failed(&self, prev: &Route, r: &mut Route) -> Option<String> {
+        let failed = prev.timed_passable & inside_mask(self.ctx, self.start);
+        if failed == 0 || prev.last_mode != Mode::Escape.code() {
+            return None;
+        }
+        r.timed_refused |= failed;
+        Some(format!(
+            "avoidance escaped from timed cone {} the route was to pass",
+            self.names_of(failed)
+        ))
+    }
+
+    /// Does what is left of a route through timed cones (the legs from CMT's state on, after any
+    /// repair) still fit each cone's time left? If not, why it is planned afresh.
+    fn pass_overruns(&self, r: &Route) -> Option<String> {
+        if r.timed_passable == 0 {
+            return None;
+        }
+        let pts = points(r);
+        let rest: HVec<Rot, { route::MAX_WAYPOINTS + 2 }> = core::iter::once(self.start.r)
+            .chain(pts[r.next as usize..].iter().copied())
+            .collect();
+        self.timed_fits(&rest, r.timed_passable, 1.0)
+            .err()
+            .map(|e| format!("the route no longer fits its timed cones: {e}"))
     }
 }
 
@@ -395,14 +478,18 @@ fn advance(space: &Space, start: &PathState, r: &mut Route) {
 }
 
 /// The progress watch: a stall is no progress for [`STALL_S`], or mode chatter without progress for
-/// [`CHATTER_QUIET_S`], while the goal stands still and is more than `reached` (the goal tolerance)
-/// away. Returns why, and resets the watch.
-fn stalled(r: &mut Route, epoch: u64, moved: f64, reached: f64) -> Option<String> {
+/// [`CHATTER_QUIET_S`], while the goal is more than `reached` (the goal tolerance) away. Progress is
+/// CMT's own: the least route left so far moves with `drift`, what the goal's motion (and the
+/// route's repair that follows it) added to the route this cycle, so a CMT held at the cones' edges
+/// while ACM's slew carries the goal on is seen stalled, and one that keeps up with a goal running
+/// away is not. Returns why, and resets the watch.
+fn stalled(r: &mut Route, epoch: u64, drift: f64, reached: f64) -> Option<String> {
     if r.status != RouteStatus::Planned.code() {
         return None;
     }
+    r.best_left += drift;
     let fresh = r.event == RouteEvent::Planned.code() || r.best_epoch == 0;
-    if fresh || moved > GOAL_STILL || r.left <= reached {
+    if fresh || r.left <= reached {
         r.best_left = r.left;
         r.best_epoch = epoch;
         return None;
@@ -446,10 +533,11 @@ struct PlanCx<'a> {
 }
 
 impl PlanCx<'_> {
-    /// Plan a route into `r` ([`crate::route::find`]): around every AVOID cone, and around the hard
-    /// cones alone, taking the latter when the former fails or is longer by [`TIMED_SHORTCUT`] and the
-    /// time it spends in each timed cone fits what is left of that cone's limit ([`PlanCx::timed_fits`]);
-    /// failing both, the proof that no route exists, or "unknown". `stalls` widens the clearance.
+    /// Plan a route into `r` ([`crate::route::find`]): around every AVOID cone, or through timed cones
+    /// within their remaining time ([`PlanCx::timed_fits`]), taken when the first search fails or is
+    /// longer by [`TIMED_SHORTCUT`]; the timed cones a route may pass are tried in the order of
+    /// [`PlanCx::pass_choices`], with one budget between them. Failing all, the proof that no route
+    /// exists, or "unknown". `stalls` widens the clearance.
     fn plan(&self, r: &mut Route, stalls: u32, why: &str, note: &mut String) {
         let c = ROUTE_CLEARANCE * (1 + 2 * stalls) as f64;
         let mut budget = Budget::new(PLAN_BUDGET);
@@ -459,31 +547,41 @@ impl PlanCx<'_> {
             cones: self.fp,
             last_mode: r.last_mode,
             chatter: r.chatter,
+            timed_refused: r.timed_refused,
             ..Route::default()
         };
         note.clear();
         let (s, g) = (&self.start.r, &self.goal.r);
         let first = route::find(self.all, Some(self.hard), s, g, c, &mut budget);
         let mut outcome = first.clone();
-        let open = !matches!(first, Search::NoRoute(_));
-        if open && self.hard.cones().len() < self.all.cones().len() {
-            let mut b2 = Budget::new(PLAN_BUDGET);
-            if let Search::Found(f) = route::find(self.hard, None, s, g, c, &mut b2) {
-                let better = match &first {
-                    Search::Found(f1) => f.length * TIMED_SHORTCUT < f1.length,
-                    _ => true,
+        if !matches!(first, Search::NoRoute(_)) {
+            let found_first = matches!(first, Search::Found(_));
+            let mut pool = Budget::new(PLAN_BUDGET);
+            for mask in self.pass_choices(r.timed_refused, found_first) {
+                let mut b = Budget::new(pool.limit - pool.used);
+                let search = route::find(&around_all_but(self.ctx, self.start, mask), None, s, g, c, &mut b);
+                pool.used += b.used;
+                let Search::Found(f) = search else {
+                    continue;
                 };
-                if better {
-                    match self.timed_fits(&f) {
-                        Ok(()) => {
-                            r.through_timed = 1;
-                            outcome = Search::Found(f);
-                        }
-                        Err(e) => *note = e,
+                if let Search::Found(f1) = &first {
+                    if f.length * TIMED_SHORTCUT >= f1.length {
+                        continue;
                     }
                 }
+                match self.timed_fits(&with_ends(s, &f.waypoints, g), mask, PASS_SHARE) {
+                    Ok(()) => {
+                        r.timed_passable = mask;
+                        outcome = Search::Found(f);
+                        break;
+                    }
+                    Err(e) => *note = e,
+                }
+                if pool.used >= pool.limit {
+                    break;
+                }
             }
-            budget.used += b2.used;
+            budget.used += pool.used;
         }
         if let Search::Found(f) = outcome {
             r.work = budget.used.min(u32::MAX as u64) as u32;
@@ -503,7 +601,7 @@ impl PlanCx<'_> {
                 } else {
                     ""
                 },
-                if r.through_timed != 0 {
+                if r.timed_passable != 0 {
                     ", through timed cones within their time"
                 } else {
                     ""
@@ -556,21 +654,36 @@ impl PlanCx<'_> {
         self.names.get(idx).map_or("?", |n| n.as_str())
     }
 
-    /// Does a route around the hard cones alone spend in each timed cone no more than what is left of
-    /// its limit, less the acceptance share and `timed_margin_s`? The time inside is the length of the
-    /// route inside the cone (sampled every 5 mrad) covered from rest at the smallest acceleration, up
-    /// to the smallest rate; the accumulator is taken as it is now (no credit back while outside).
-    fn timed_fits(&self, f: &route::Found) -> Result<(), String> {
-        let (ctx, start, goal) = (self.ctx, self.start, self.goal);
-        let mut pts: HVec<Rot, { route::MAX_WAYPOINTS + 2 }> = HVec::new();
-        let _ = pts.push(start.r);
-        for w in &f.waypoints {
-            let _ = pts.push(*w);
+    /// The timed cones a route may pass, in the order they are tried: every timed cone not refused
+    /// (only this when the route around every cone was found: a shortcut never passes a refused
+    /// cone), those CMT is inside (a way out of the cone it is in, keeping the others out), then every
+    /// timed cone. Each once, none empty.
+    fn pass_choices(&self, refused: u32, found_first: bool) -> HVec<u32, 3> {
+        let timed = timed_mask(self.ctx);
+        let mut out: HVec<u32, 3> = HVec::new();
+        let choices = [
+            timed & !refused,
+            inside_mask(self.ctx, self.start),
+            timed,
+        ];
+        for m in choices.into_iter().take(if found_first { 1 } else { 3 }) {
+            if m != 0 && !out.contains(&m) {
+                let _ = out.push(m);
+            }
         }
-        let _ = pts.push(goal.r);
+        out
+    }
+
+    /// Does a route through the points `pts` spend in each timed cone of `passable` no more than `share`
+    /// of what is left of its limit, less the acceptance share and `timed_margin_s`? The time inside is
+    /// the length of the route inside the cone (sampled every 5 mrad) covered from rest at the smallest
+    /// acceleration, up to the smallest rate; the accumulator is taken as it is now (no credit back
+    /// while outside).
+    fn timed_fits(&self, pts: &[Rot], passable: u32, share: f64) -> Result<(), String> {
+        let (ctx, start) = (self.ctx, self.start);
         let alpha = ctx.alpha_min * DECEL_SAFETY;
         let w_max = ctx.rate.min_axis();
-        for c in ctx.active.iter().filter(|c| c.timed) {
+        for c in ctx.active.iter().filter(|c| c.timed && passable & bit(c.idx) != 0) {
             let mut inside = 0.0;
             for w in pts.windows(2) {
                 let (phi, u) = route::axis_angle(&cmt_math::error_rot(&w[0], &w[1]));
@@ -586,8 +699,8 @@ impl PlanCx<'_> {
                 continue;
             }
             let need = time_to_cover(inside, 0.0, alpha, w_max);
-            let left =
-                (c.max_time - start.tacc[c.idx]) * (1.0 - ACCEPT_MARGIN) - ctx.p.timed_margin_s;
+            let left = share
+                * ((c.max_time - start.tacc[c.idx]) * (1.0 - ACCEPT_MARGIN) - ctx.p.timed_margin_s);
             if need > left {
                 return Err(format!(
                     "a route through timed cone {} would spend about {need:.0} s inside, with {left:.0} s to spare",
@@ -596,6 +709,15 @@ impl PlanCx<'_> {
             }
         }
         Ok(())
+    }
+
+    /// The names of the cones of a mask (bits by table slot), for the event.
+    fn names_of(&self, mask: u32) -> String {
+        let names: Vec<&str> = (0..MAX_CONSTRAINTS)
+            .filter(|i| mask & bit(*i) != 0)
+            .map(|i| self.name(i))
+            .collect();
+        names.join(", ")
     }
 
     /// The names of the hard cones on body vector `b`, for the event.
@@ -651,16 +773,45 @@ mod tests {
             r.left = 1.0 - 0.01 * k as f64;
             assert!(stalled(&mut r, k * CYCLE, 0.0, 1e-3).is_none(), "cycle {k}");
         }
-        // nor does a goal that keeps moving (ACM's slew): the watch restarts every cycle
+        // nor does CMT keeping up with a goal that runs away as fast (ACM's slew): the route left
+        // stands still, but CMT covers what the goal's drift adds
         let mut r = planned(1.0, CYCLE);
         for k in 2..=3 * window {
-            assert!(stalled(&mut r, k * CYCLE, 2.0 * GOAL_STILL, 1e-3).is_none());
+            assert!(stalled(&mut r, k * CYCLE, 0.01, 1e-3).is_none(), "cycle {k}");
         }
         // nor resting at a goal reached
         let mut r = planned(5e-4, CYCLE);
         for k in 2..=3 * window {
             assert!(stalled(&mut r, k * CYCLE, 0.0, 1e-3).is_none());
         }
+    }
+
+    #[test]
+    fn a_cmt_held_while_the_goal_drifts_away_is_stalled() {
+        // CMT held at the cones' edges while ACM's slew carries the goal on: what is left grows by
+        // exactly the drift every cycle; the watch must not take the moving goal for a reason to wait
+        let window = (STALL_S / 2.0) as u64;
+        let mut r = planned(1.0, CYCLE);
+        let mut at = None;
+        for k in 2..=2 * window {
+            r.left += 0.01;
+            if stalled(&mut r, k * CYCLE, 0.01, 1e-3).is_some() {
+                at = Some(k);
+                break;
+            }
+        }
+        assert_eq!(at, Some(window + 1));
+        // a goal drifting toward a CMT that stands still is no progress of CMT's either
+        let mut r = planned(1.0, CYCLE);
+        let mut at = None;
+        for k in 2..=2 * window {
+            r.left -= 0.005;
+            if stalled(&mut r, k * CYCLE, -0.005, 1e-3).is_some() {
+                at = Some(k);
+                break;
+            }
+        }
+        assert_eq!(at, Some(window + 1));
     }
 
     #[test]
