@@ -622,7 +622,10 @@ pub fn find(
             }
         }
     }
-    if let Some(f) = best {
+    if let Some(mut f) = best {
+        if !f.partial && !f.waypoints.is_empty() {
+            tighten(space, start, goal, &mut f, c, budget);
+        }
         Search::Found(f)
     } else if exhausted {
         Search::Exhausted
@@ -702,6 +705,78 @@ fn pull(
         partial,
         level: None,
     }
+}
+
+/// Sweeps of [`tighten`] at most, and the shortening below which a sweep ends it, rad.
+pub const TIGHTEN_SWEEPS: usize = 12;
+pub const TIGHTEN_GAIN: f64 = 1e-4;
+
+/// Steps of the bisection by which [`tighten`] finds how far a waypoint may slide.
+const TIGHTEN_STEPS: u32 = 6;
+
+/// The point a fraction `t` of the way along the eigen-axis arc from `a` to `b`.
+fn along(a: &Rot, b: &Rot, t: f64) -> Rot {
+    let (phi, u) = axis_angle(&error_rot(a, b));
+    a * cmt_math::exp_rot(&(u * (phi * t)))
+}
+
+/// Tighten a route as a string is pulled taut ([design]): each waypoint in turn slides toward the
+/// midpoint of its neighbours as far as it keeps the clearance `c` and both its legs stay clear
+/// (bisection on the fraction of the way), and a waypoint whose neighbours see each other is dropped; sweeps repeat while they
+/// shorten the route by [`TIGHTEN_GAIN`]. String pulling leaves the waypoints at lattice nodes, up to
+/// half a lattice step off the cones that shape the route; tightened, the legs run along those cones
+/// at the clearance `c`. Every leg is checked as in the search, so the route stays sound; the work
+/// counts against `budget` (a few hundred units).
+fn tighten(space: &Space, start: &Rot, goal: &Rot, f: &mut Found, c: f64, budget: &mut Budget) {
+    let mut pts: Vec<Rot> = Vec::with_capacity(f.waypoints.len() + 2);
+    pts.push(*start);
+    pts.extend(f.waypoints.iter().copied());
+    pts.push(*goal);
+    let length = |p: &[Rot]| -> f64 {
+        p.windows(2)
+            .map(|w| cmt_math::attitude_angle(&w[0], &w[1]))
+            .sum()
+    };
+    let mut work = 0u64;
+    let mut len = length(&pts);
+    for _ in 0..TIGHTEN_SWEEPS {
+        let mut i = 1;
+        while i + 1 < pts.len() {
+            if space.leg(&pts[i - 1], &pts[i + 1], c, &mut work) {
+                pts.remove(i);
+                continue;
+            }
+            let mid = along(&pts[i - 1], &pts[i + 1], 0.5);
+            let (mut lo, mut hi) = (0.0, 1.0);
+            for _ in 0..TIGHTEN_STEPS {
+                let t = 0.5 * (lo + hi);
+                let p = along(&pts[i], &mid, t);
+                work += space.cones().len() as u64;
+                // a waypoint keeps the clearance itself (legs may come closer only near the ends)
+                if space.clearance(&p) >= c
+                    && space.leg(&pts[i - 1], &p, c, &mut work)
+                    && space.leg(&p, &pts[i + 1], c, &mut work)
+                {
+                    lo = t;
+                } else {
+                    hi = t;
+                }
+            }
+            if lo > 0.0 {
+                pts[i] = along(&pts[i], &mid, lo);
+            }
+            i += 1;
+        }
+        let shorter = length(&pts);
+        let gain = len - shorter;
+        len = shorter;
+        if gain < TIGHTEN_GAIN {
+            break;
+        }
+    }
+    budget.used += work / 8;
+    f.waypoints = pts[1..pts.len() - 1].iter().copied().collect();
+    f.length = len;
 }
 
 /// Rows of the sphere grids of [`separated`], coarse to fine: 1°, 0.5°, 0.25° cells.
@@ -1036,6 +1111,57 @@ mod tests {
             &mut budget,
         );
         assert_eq!(out, Search::NoRoute(Vec3::x()));
+    }
+
+    #[test]
+    fn tightening_runs_the_route_along_the_cone_that_shapes_it_at_the_clearance() {
+        // a 23° cone on the equator between start and goal, 34° on either side of its centre
+        let cone = Cone {
+            c: Vec3::x(),
+            b: Vec3::x(),
+            half: 0.4,
+        };
+        let space = Space::new(&[cone]);
+        let start = pointing(&unit([0.6f64.cos(), -(0.6f64.sin()), 0.05]));
+        let goal = pointing(&unit([0.6f64.cos(), 0.6f64.sin(), 0.05]));
+        let c = 0.01;
+        let mut budget = Budget::new(40_000);
+        let Search::Found(f) = find(&space, None, &start, &goal, c, &mut budget) else {
+            panic!("no route round one cone");
+        };
+        let mut pts = vec![start];
+        pts.extend(f.waypoints.iter().copied());
+        pts.push(goal);
+        let least = pts
+            .windows(2)
+            .map(|w| sampled(&space, &w[0], &w[1], 2000)[0])
+            .fold(f64::INFINITY, f64::min);
+        // sound (the leg check's threshold) and tight: the cone shapes the route at the clearance
+        assert!(least >= c - LEG_EPS, "{least}");
+        assert!(
+            least < c + 1e-3,
+            "the route keeps {least} rad from the cone"
+        );
+        // the string-pulled lattice route it tightened was longer
+        let mut b = Budget::new(40_000);
+        let level = f.level.expect("found on a lattice");
+        let LevelOutcome::Found(path) =
+            search_level(&space, &start, &goal, LEVELS[level], c, &mut b)
+        else {
+            panic!("level {level} finds no way");
+        };
+        let pulled = pull(&space, &start, &goal, &path, c, &mut b);
+        assert!(
+            f.length < pulled.length - 1e-3,
+            "{} vs {}",
+            f.length,
+            pulled.length
+        );
+        let length: f64 = pts
+            .windows(2)
+            .map(|w| cmt_math::attitude_angle(&w[0], &w[1]))
+            .sum();
+        assert!((length - f.length).abs() < 1e-12);
     }
 
     #[test]

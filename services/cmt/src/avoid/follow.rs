@@ -149,7 +149,11 @@ fn points(r: &Route) -> HVec<Rot, { route::MAX_WAYPOINTS + 1 }> {
 }
 
 /// A route's points: `start`, the waypoints, `goal`.
-fn with_ends(start: &Rot, waypoints: &[Rot], goal: &Rot) -> HVec<Rot, { route::MAX_WAYPOINTS + 2 }> {
+fn with_ends(
+    start: &Rot,
+    waypoints: &[Rot],
+    goal: &Rot,
+) -> HVec<Rot, { route::MAX_WAYPOINTS + 2 }> {
     core::iter::once(*start)
         .chain(waypoints.iter().copied())
         .chain(core::iter::once(*goal))
@@ -559,7 +563,14 @@ impl PlanCx<'_> {
             let mut pool = Budget::new(PLAN_BUDGET);
             for mask in self.pass_choices(r.timed_refused, found_first) {
                 let mut b = Budget::new(pool.limit - pool.used);
-                let search = route::find(&around_all_but(self.ctx, self.start, mask), None, s, g, c, &mut b);
+                let search = route::find(
+                    &around_all_but(self.ctx, self.start, mask),
+                    None,
+                    s,
+                    g,
+                    c,
+                    &mut b,
+                );
                 pool.used += b.used;
                 let Search::Found(f) = search else {
                     continue;
@@ -661,11 +672,7 @@ impl PlanCx<'_> {
     fn pass_choices(&self, refused: u32, found_first: bool) -> HVec<u32, 3> {
         let timed = timed_mask(self.ctx);
         let mut out: HVec<u32, 3> = HVec::new();
-        let choices = [
-            timed & !refused,
-            inside_mask(self.ctx, self.start),
-            timed,
-        ];
+        let choices = [timed & !refused, inside_mask(self.ctx, self.start), timed];
         for m in choices.into_iter().take(if found_first { 1 } else { 3 }) {
             if m != 0 && !out.contains(&m) {
                 let _ = out.push(m);
@@ -683,7 +690,11 @@ impl PlanCx<'_> {
         let (ctx, start) = (self.ctx, self.start);
         let alpha = ctx.alpha_min * DECEL_SAFETY;
         let w_max = ctx.rate.min_axis();
-        for c in ctx.active.iter().filter(|c| c.timed && passable & bit(c.idx) != 0) {
+        for c in ctx
+            .active
+            .iter()
+            .filter(|c| c.timed && passable & bit(c.idx) != 0)
+        {
             let mut inside = 0.0;
             for w in pts.windows(2) {
                 let (phi, u) = route::axis_angle(&cmt_math::error_rot(&w[0], &w[1]));
@@ -777,7 +788,10 @@ mod tests {
         // stands still, but CMT covers what the goal's drift adds
         let mut r = planned(1.0, CYCLE);
         for k in 2..=3 * window {
-            assert!(stalled(&mut r, k * CYCLE, 0.01, 1e-3).is_none(), "cycle {k}");
+            assert!(
+                stalled(&mut r, k * CYCLE, 0.01, 1e-3).is_none(),
+                "cycle {k}"
+            );
         }
         // nor resting at a goal reached
         let mut r = planned(5e-4, CYCLE);
@@ -812,6 +826,224 @@ mod tests {
             }
         }
         assert_eq!(at, Some(window + 1));
+    }
+
+    // --- timed passes: the geometry is one 0.4 rad timed cone K (table slot 0) about inertial
+    // (cos 0.5, sin 0.5, 0); the body vector is body x, and attitude θ is the rotation by θ about z.
+    // CMT starts inside K at θ = 0.2, the goal is at θ = 1.2: straight through K is 1.0 rad, round
+    // it more than 1.3 times that, so a plan passes K when its time allows.
+
+    use crate::avoid::Active;
+    use crate::geom::Geo;
+    use cmt_math::{Ellipsoid, Vec3};
+    use ipc_types::CmtParams;
+
+    const K_TIME: f64 = 600.0;
+
+    fn about_z(th: f64) -> Rot {
+        cmt_math::exp_rot(&(Vec3::z() * th))
+    }
+
+    fn timed_ctx() -> Ctx {
+        let d = std::f64::consts::PI / 180.0;
+        let mut active = HVec::new();
+        let _ = active.push(Active {
+            idx: 0,
+            geo: Geo {
+                c: Vec3::new(0.5f64.cos(), 0.5f64.sin(), 0.0),
+                nu: Vec3::zeros(),
+                b: Vec3::x(),
+                half_angle: 0.4,
+            },
+            timed: true,
+            max_time: K_TIME,
+            decay: 1.0,
+            acm_imminent: false,
+            orientation: 0,
+        });
+        Ctx::new(
+            active,
+            Ellipsoid::new([0.75 * d, 0.75 * d, 1.0 * d]),
+            Ellipsoid::new([0.02 * d, 0.02 * d, 0.04 * d]),
+            CmtParams::default(),
+        )
+    }
+
+    fn inside_k(tacc: f64) -> PathState {
+        let mut t = [0.0; MAX_CONSTRAINTS];
+        t[0] = tacc;
+        PathState {
+            r: about_z(0.2),
+            w: cmt_math::Vec3::zeros(),
+            tau: 0.0,
+            tacc: t,
+        }
+    }
+
+    fn goal_beyond_k() -> Goal {
+        Goal {
+            r: about_z(1.2),
+            w: Vec3::zeros(),
+            compliant: true,
+            iterations: 0,
+            beyond: 0.0,
+        }
+    }
+
+    fn names() -> [Name; 1] {
+        [Name::new("K").unwrap()]
+    }
+
+    /// The route a fresh plan makes from `s` (avoidance engaging), and the one the next cycle makes
+    /// from the same state after a result in `mode`.
+    fn plan_then_follow(s: &PathState, mode: Mode) -> (Follow, Follow) {
+        let ctx = timed_ctx();
+        let first = update(
+            &ctx,
+            s,
+            &goal_beyond_k(),
+            &Route::default(),
+            CYCLE,
+            &names(),
+        );
+        let mut prev = first.route;
+        finish(&mut prev, mode);
+        let next = update(&ctx, s, &goal_beyond_k(), &prev, 2 * CYCLE, &names());
+        (first, next)
+    }
+
+    /// Least clearance of K along a route from `s`, sampled every milliradian.
+    fn least_k_clearance(r: &Route, s: &PathState) -> f64 {
+        let ctx = timed_ctx();
+        let k = &ctx.active[0].geo;
+        let mut pts = vec![s.r];
+        pts.extend(points(r).iter().copied());
+        let mut least = f64::INFINITY;
+        for w in pts.windows(2) {
+            let n = (attitude_angle(&w[0], &w[1]) / 1e-3).ceil().max(1.0) as usize;
+            for i in 0..=n {
+                let (phi, u) = route::axis_angle(&cmt_math::error_rot(&w[0], &w[1]));
+                let p = w[0] * cmt_math::exp_rot(&(u * (phi * i as f64 / n as f64)));
+                least = least.min(k.theta(&p, 0.0) - k.half_angle);
+            }
+        }
+        least
+    }
+
+    #[test]
+    fn an_escape_from_a_timed_cone_the_route_passes_refuses_it_and_plans_round_it() {
+        let s = inside_k(0.0);
+        let (first, next) = plan_then_follow(&s, Mode::Escape);
+        // the plan passes K (its time allows, and round it is much longer) ...
+        assert_eq!(first.route.timed_passable, 1, "{}", first.note);
+        assert!(least_k_clearance(&first.route, &s) < -0.3);
+        // ... but avoidance escaped from K: the pass failed, K is refused and kept out
+        assert_eq!(next.route.timed_refused, 1, "{}", next.note);
+        assert_eq!(next.route.timed_passable, 0, "{}", next.note);
+        assert!(
+            next.note.contains("escaped from timed cone K"),
+            "{}",
+            next.note
+        );
+        assert_eq!(
+            next.route.status,
+            RouteStatus::Planned.code(),
+            "{}",
+            next.note
+        );
+        // the route goes no deeper into K than CMT already is, less the leg tolerance
+        let start_in = s.r;
+        let depth = timed_ctx().active[0].geo.theta(&start_in, 0.0) - 0.4;
+        assert!(least_k_clearance(&next.route, &s) >= depth - route::LEG_EPS - 1e-9);
+        // after any other mode the pass stands
+        let (_, next) = plan_then_follow(&s, Mode::Clear);
+        assert_eq!(next.route.timed_passable, 1, "{}", next.note);
+        assert_eq!(next.route.timed_refused, 0);
+        assert_eq!(next.route.event, RouteEvent::None.code(), "{}", next.note);
+    }
+
+    #[test]
+    fn a_pass_that_no_longer_fits_the_time_left_is_planned_afresh() {
+        let ctx = timed_ctx();
+        let fresh = inside_k(0.0);
+        let first = update(
+            &ctx,
+            &fresh,
+            &goal_beyond_k(),
+            &Route::default(),
+            CYCLE,
+            &names(),
+        );
+        assert_eq!(first.route.timed_passable, 1, "{}", first.note);
+        // the same state with K's time nearly spent: what is left of the pass does not fit
+        let spent = inside_k(K_TIME - 5.0);
+        let next = update(
+            &ctx,
+            &spent,
+            &goal_beyond_k(),
+            &first.route,
+            2 * CYCLE,
+            &names(),
+        );
+        assert!(next.note.contains("no longer fits"), "{}", next.note);
+        assert_eq!(next.route.timed_passable, 0, "{}", next.note);
+        assert_eq!(
+            next.route.status,
+            RouteStatus::Planned.code(),
+            "{}",
+            next.note
+        );
+        // a plan takes a pass only within PASS_SHARE of the time left: with the time the pass
+        // needs between that share and all of it, a fresh plan keeps K out, a route already
+        // passing it goes on
+        let need = {
+            let pts = with_ends(&fresh.r, &[], &goal_beyond_k().r);
+            let cx_all = around_all_but(&ctx, &fresh, 0);
+            let cx_hard = around_all_but(&ctx, &fresh, timed_mask(&ctx));
+            let cx = PlanCx {
+                ctx: &ctx,
+                start: &fresh,
+                goal: &goal_beyond_k(),
+                all: &cx_all,
+                hard: &cx_hard,
+                epoch: CYCLE,
+                fp: fingerprint(&ctx),
+                names: &names(),
+            };
+            // the smallest accumulator at which the straight pass no longer fits all of the time left
+            let (mut lo, mut hi) = (0.0, K_TIME);
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                let st = inside_k(mid);
+                let cx = PlanCx { start: &st, ..cx };
+                if cx.timed_fits(&pts, 1, 1.0).is_ok() {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            K_TIME - lo
+        };
+        let between = inside_k(K_TIME - need / (0.5 * (1.0 + PASS_SHARE)));
+        let kept = update(
+            &ctx,
+            &between,
+            &goal_beyond_k(),
+            &first.route,
+            2 * CYCLE,
+            &names(),
+        );
+        assert_eq!(kept.route.timed_passable, 1, "{}", kept.note);
+        assert_eq!(kept.route.event, RouteEvent::None.code(), "{}", kept.note);
+        let planned = update(
+            &ctx,
+            &between,
+            &goal_beyond_k(),
+            &Route::default(),
+            CYCLE,
+            &names(),
+        );
+        assert_eq!(planned.route.timed_passable, 0, "{}", planned.note);
     }
 
     #[test]
