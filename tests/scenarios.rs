@@ -145,9 +145,10 @@ fn table2() {
     let (_, s, ev) = common("table2", true);
     let (a, b) = (margin_mrad(&s, "A"), margin_mrad(&s, "B"));
     // paper: 0.3 mrad from A, 18.3 from B, never inside; 47 of 50 s in C; merge ~750 s. The route goes
-    // round A on the side away from B (B never approached) and through C within its time
+    // round A on the side away from B and through C within its time; tightened, it runs along B at
+    // about the route clearance (10 mrad): the cones that shape the path keep tight margins
     assert!((0.0..5.0).contains(&a), "A margin {a}");
-    assert!(b >= 0.0, "B margin {b}");
+    assert!((0.0..20.0).contains(&b), "B margin {b}");
     let c = time_inside(&s, "C");
     assert!(c <= 50.0 - 1.0, "C time {c}");
     let rejoin = s["rejoin_time_s"].as_f64().unwrap();
@@ -390,6 +391,8 @@ fn fixed_campaign_findings_hold() {
         "case-008178",
         "p2-case-000457",
         "p2-case-002012",
+        "p2-case-003556",
+        "p2-case-004490",
         "p2-case-004528",
         "p2-case-005619",
         "p2-case-006608",
@@ -420,6 +423,8 @@ fn fixed_campaign_findings_hold() {
         if [
             "case-000004",
             "case-003477",
+            "p2-case-003556",
+            "p2-case-004490",
             "p2-case-004528",
             "p2-case-005619",
             "p2-case-008425",
