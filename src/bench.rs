@@ -457,8 +457,7 @@ fn testbed_run(
         );
     }
     let mut hops = [hist(), hist(), hist()];
-    for ((task, ep), (_, acm_out)) in by.iter().filter(|((t, _), _)| t == "acm") {
-        let _ = task;
+    for ((_, ep), (_, acm_out)) in by.iter().filter(|((t, _), _)| t == "acm") {
         if let Some((d_start, d_out)) = by.get(&("detect".to_string(), *ep)) {
             record(&mut hops[0], (d_start - acm_out) * 1e3);
             if let Some((p_start, _)) = by.get(&("plant".to_string(), *ep)) {
