@@ -13,7 +13,7 @@
 //! 6. the command is formed; CMT-attitude accumulators and separations are updated;
 //! 7. every 16th cycle while engaged, an avoidance request is released, its result due at `k + 16`.
 
-use crate::avoid::{accumulate, near_distance_at, Active, Ctx, PathState};
+use crate::escape::{accumulate, near_distance_at, Active, Ctx, PathState};
 use crate::geom::{exit_time, Geo};
 use crate::table::{set_param, validate_ellipsoids, Constraint, Slot, Table, TableError};
 use cmt_math::{
@@ -1062,7 +1062,7 @@ impl Detection {
             tau: 0.0,
             tacc: req.runtime.map(|x| x.tacc_cmt),
         };
-        crate::avoid::fallback_accel(&ctx, &s)
+        crate::escape::fallback_accel(&ctx, &s)
     }
 }
 

@@ -6,6 +6,7 @@
 
 pub mod avoid;
 pub mod detect;
+pub mod escape;
 pub mod geom;
 pub mod route;
 pub mod table;

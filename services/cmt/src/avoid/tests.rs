@@ -2,9 +2,12 @@
 //! SPEC §5.6, the stability boundary of the approach law (SPEC §5.5) and the goal iteration (SPEC §5.2).
 
 use super::*;
-use cmt_math::{angle_between, to_body, to_inertial};
+use crate::escape::*;
+use crate::geom::{exit_time, time_to_cover};
+use cmt_math::{angle_between, step_limited, to_body, to_inertial};
 use ipc_types::{
     AttitudeState, ConstraintRuntime, Controller, Ellipsoids, Limits, VectorSet, AVOID_PERIOD_S,
+    DETECT_PERIOD_S,
 };
 use proptest::prelude::*;
 
