@@ -2,19 +2,33 @@
 //! cycle. Owns the constraint table, the limits and the parameters, executes ground commands, and decides
 //! what goes to the controller.
 //!
-//! Order inside a cycle `k` (fixed, so `cmt sim` and `cmt run` agree bit for bit):
-//! 1. ground commands received for this epoch are executed (each replied to);
-//! 2. ACM's command and IVP's vectors for epoch `k` are validated (a missing or invalid one is replaced by
-//!    the last good one extrapolated by one cycle, and flagged);
-//! 3. ACM's command is checked: celestial constraints 4 s ahead, timed accumulators, dynamic limits;
-//! 4. if avoidance is engaged, the avoidance result due at `k` is applied (or the fallback, if it is
-//!    missing); CMT's own state is the previous command propagated by one cycle;
-//! 5. engagement (first imminence) or merge (SPEC §5.8) is decided;
-//! 6. the command is formed; CMT-attitude accumulators and separations are updated;
-//! 7. every 16th cycle while engaged, an avoidance request is released, its result due at `k + 16`.
+//! Order inside a cycle `k` (fixed, so `cmt sim` and `cmt run` agree bit for bit), one phase function
+//! each, called by [`Detection::step`] in this order:
+//! 1. IVP's vectors for epoch `k` are validated (a missing, invalid or implausible set is replaced by the
+//!    last good one extrapolated by one cycle, and flagged) — first, because ground commands are
+//!    checked against IVP's names;
+//! 2. ground commands received for this epoch are executed (each replied to);
+//! 3. ACM's command for epoch `k` is validated (a missing or invalid one is replaced by the last good one
+//!    extrapolated, and flagged);
+//! 4. ACM's command is checked: celestial constraints 4 s ahead, timed accumulators, dynamic limits;
+//! 5. if avoidance is engaged, CMT's own state is the previous command propagated by one cycle and the
+//!    avoidance result due at `k` is applied (or the fallback taken, if it is missing); if not,
+//!    avoidance engages when ACM's command is bad (first imminence, or not realizable);
+//! 6. the coast guard: while coasting to the first result, a coast that would leave a cone unstoppable
+//!    hands over to the fallback;
+//! 7. on the fallback, its acceleration for this cycle;
+//! 8. merge (SPEC §5.8): engaged with ACM's command good again, CMT rejoins it when close enough;
+//! 9. the command is formed;
+//! 10. CMT-attitude accumulators and separations are updated;
+//! 11. every 16th cycle while engaged, an avoidance request is released, its result due at `k + 16`;
+//! 12. the command and telemetry are sent.
+//!
+//! The engagement is a state machine (`Engagement`): idle (PASS) or engaged, with what only exists
+//! while engaged — the mode, CMT's own state, the acceleration in force and what sets it (coast,
+//! result or fallback), the result pending, the DROP/KEEP timer and the route.
 
 use crate::escape::{accumulate, near_distance_at, Active, Ctx, PathState};
-use crate::geom::{exit_time, Geo};
+use crate::geom::{exit_time, Eval, Geo};
 use crate::table::{set_param, validate_ellipsoids, Constraint, Slot, Table, TableError};
 use cmt_math::{
     arr, attitude_angle, propagate_n, quat, rot, step_limited, v3, Ellipsoid, Rot, Vec3,
@@ -91,25 +105,10 @@ pub struct Detection {
     pub table: Table,
     pub limits: Limits,
     pub params: CmtParams,
-    mode: Mode,
-    engaged: bool,
+    /// Whether avoidance is engaged, with what exists only while it is.
+    engagement: Engagement,
     /// Last command sent.
     out: Option<AttitudeState>,
-    /// CMT state at the next epoch while engaged.
-    next: Option<(Rot, Vec3)>,
-    /// Acceleration commanded by avoidance, in force.
-    a_cmd: Vec3,
-    /// Epoch at which the outstanding avoidance result is due.
-    pending: Option<u64>,
-    /// Applying the missing-result fallback until the next result.
-    fallback: bool,
-    /// Engaged and coasting at zero acceleration toward the first result (SPEC §5.1), watched by the
-    /// coast guard ([`Detection::coast_unsafe`]).
-    coasting: bool,
-    away_s: f64,
-    /// The route of the last avoidance result (sent back with every request; cleared when avoidance
-    /// ends).
-    route: Route,
     dyn_reported: bool,
     last_acm: Option<AcmCommand>,
     last_vectors: Option<VectorSet>,
@@ -130,6 +129,78 @@ pub struct Detection {
     pub fallbacks: u64,
 }
 
+/// The engagement state machine. `Idle` passes ACM's command through (mode PASS); phase 5 of
+/// [`Detection::step`] engages when ACM's command is bad, and the merge of phase 8 returns to `Idle`.
+/// The orientation latches of the constraints the engagement steers round live in the table's runtime
+/// (they travel in every request) and are cleared on the return to `Idle`.
+// inline, not boxed: the 125 ms cycle allocates nothing, and the old loose fields took the same room
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+enum Engagement {
+    Idle,
+    Engaged(Engaged),
+}
+
+/// What exists only while avoidance is engaged.
+#[derive(Debug, Clone)]
+struct Engaged {
+    /// ESCAPE, CIRCULATE or CLEAR: the mode of the last avoidance result, or of the engagement.
+    mode: Mode,
+    /// CMT's commanded state at the next epoch (the last command propagated by one cycle): the state
+    /// the next cycle starts from.
+    next: (Rot, Vec3),
+    /// Acceleration in force: the last result's, zero while coasting, or the fallback's.
+    a_cmd: Vec3,
+    /// Epoch at which the outstanding avoidance result is due.
+    pending: Option<u64>,
+    drive: Drive,
+    /// The DROP/KEEP timer of the last result (sent back with every request).
+    away_s: f64,
+    /// The route of the last avoidance result (sent back with every request).
+    route: Route,
+}
+
+/// What sets the acceleration in force while engaged.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Drive {
+    /// Zero acceleration toward the first avoidance result (SPEC §5.1), watched by the coast guard
+    /// ([`Detection::coast_unsafe`]).
+    Coast,
+    /// The last avoidance result applied.
+    Result,
+    /// Detection's fallback ([`Detection::fallback_accel`]), re-evaluated every cycle until a valid
+    /// result is applied. `first_missed`: it replaced the coast because the first result was missing,
+    /// invalid or due in a skipped cycle (the checkpoint's coasting bit stays set until a result is
+    /// applied); not after the coast guard, nor after a result.
+    Fallback { first_missed: bool },
+}
+
+impl Drive {
+    /// The fallback after a result was missed.
+    fn missed(self) -> Drive {
+        Drive::Fallback {
+            first_missed: matches!(self, Drive::Coast | Drive::Fallback { first_missed: true }),
+        }
+    }
+
+    /// The checkpoint's `(fallback, coasting)` bits.
+    fn bits(self) -> (bool, bool) {
+        match self {
+            Drive::Coast => (false, true),
+            Drive::Result => (false, false),
+            Drive::Fallback { first_missed } => (true, first_missed),
+        }
+    }
+
+    fn from_bits(fallback: bool, coasting: bool) -> Drive {
+        match (fallback, coasting) {
+            (false, true) => Drive::Coast,
+            (false, false) => Drive::Result,
+            (true, first_missed) => Drive::Fallback { first_missed },
+        }
+    }
+}
+
 /// Per-constraint evaluation of one cycle.
 #[derive(Debug, Clone, Copy, Default)]
 struct ConsEval {
@@ -140,6 +211,25 @@ struct ConsEval {
     carried: f64,
 }
 
+/// What phase 4 found of ACM's command.
+struct AcmCheck {
+    evals: [ConsEval; MAX_CONSTRAINTS],
+    /// Some AVOID constraint is imminent on ACM's path.
+    any_imminent: bool,
+    /// ACM's rate or acceleration is outside the active ellipsoids.
+    dynamic: bool,
+}
+
+impl AcmCheck {
+    /// ACM's command may not be passed through.
+    fn bad(&self) -> bool {
+        self.any_imminent || self.dynamic
+    }
+}
+
+/// The active ellipsoids of one cycle: rate, acceleration.
+type RateAccel = (Ellipsoid, Ellipsoid);
+
 impl Detection {
     /// A detection task with a validated configuration. `initial` is the attitude assumed before the
     /// first ACM command arrives.
@@ -149,16 +239,8 @@ impl Detection {
             table: cfg.table,
             limits: cfg.limits,
             params: cfg.params,
-            mode: Mode::Pass,
-            engaged: false,
+            engagement: Engagement::Idle,
             out: None,
-            next: None,
-            a_cmd: Vec3::zeros(),
-            pending: None,
-            fallback: false,
-            coasting: false,
-            away_s: 0.0,
-            route: Route::default(),
             dyn_reported: false,
             last_acm: None,
             last_vectors: None,
@@ -174,11 +256,14 @@ impl Detection {
     }
 
     pub fn mode(&self) -> Mode {
-        self.mode
+        match &self.engagement {
+            Engagement::Idle => Mode::Pass,
+            Engagement::Engaged(e) => e.mode,
+        }
     }
 
     pub fn engaged(&self) -> bool {
-        self.engaged
+        matches!(self.engagement, Engagement::Engaged(_))
     }
 
     fn ellipsoids(&self) -> (Ellipsoid, Ellipsoid) {
@@ -246,7 +331,7 @@ impl Detection {
     fn in_use(&self, name: &str) -> Result<(), TableError> {
         match self.table.get(name) {
             Some(s)
-                if self.engaged
+                if self.engaged()
                     && s.c.ctype == ConstraintType::Avoid
                     && (s.rt.imminent || s.rt.orientation != 0) =>
             {
@@ -385,10 +470,9 @@ impl Detection {
         self.ivp_track = Some(new);
     }
 
-    /// One detection cycle.
+    /// One detection cycle: the phases of the module doc, in its order.
     pub fn step(&mut self, inp: &DetectInput) -> DetectOutput {
         let k = inp.epoch;
-        let t = k as f64 * DETECT_PERIOD_S;
         self.seq += 1;
         let mut o = DetectOutput {
             cmd: CmtCommand::default(),
@@ -398,22 +482,70 @@ impl Detection {
             events: HVec::new(),
             events_dropped: 0,
         };
-        let mut flags = 0u32;
+        // 1.–3. inputs
+        let (vectors, mut flags) = self.accept_vectors(inp.vectors, k, &mut o);
+        self.execute_ground(inp.ground, &vectors, k, &mut o);
+        let (acm, acm_flags) = self.accept_acm(inp.acm, k, &mut o);
+        flags |= acm_flags;
+        // 4. ACM's command checked (after the ground commands: they may change the limits)
+        let ellipsoids = self.ellipsoids();
+        let check = self.check_acm(&acm, &vectors, ellipsoids, k, &mut o);
+        // 5. CMT's own state and the result due, or engagement
+        let prev_mode = self.mode();
+        if self.engaged() {
+            self.advance(inp.avoid, k, ellipsoids, &mut o);
+        } else if check.bad() {
+            self.engage(&acm, &check, ellipsoids, k, &mut o);
+        }
+        // 6.–8. the coast guard, the fallback, the merge
+        self.coast_guard(&check.evals, k, ellipsoids.1, &mut o);
+        flags |= self.fallback(&acm, &vectors, k);
+        flags |= self.merge(&acm, &check, ellipsoids.1.min_axis(), k, &mut o);
+        // 9. the command
+        let (out, command_flags) = self.command(&acm, ellipsoids);
+        flags |= command_flags;
+        if self.mode() != prev_mode {
+            o.event(Event::new(
+                k,
+                Severity::ActivityHi,
+                EventKind::ModeChange,
+                &format!("mode {prev_mode} -> {}", self.mode()),
+            ));
+        }
+        // 10. CMT-attitude accumulators and separations
+        let mut tel = self.update_cmt_attitude(&out, &check.evals, k, &mut o);
+        // 11. avoidance release
+        o.request = self.release(k, &out, &acm, &vectors, check.dynamic);
+        // 12. the command and telemetry sent
+        o.cmd = CmtCommand {
+            header: Header::new(k, self.seq),
+            state: out,
+            mode: self.mode().code(),
+            flags,
+            controller: self.limits.active,
+            _pad: 0,
+        };
+        self.fill_telemetry(&mut tel, &o.cmd, &acm, check.dynamic, ellipsoids);
+        o.telemetry = tel;
+        self.out = Some(out);
+        self.last_epoch = Some(k);
+        o
+    }
 
-        // 2. inputs (vectors first: ground commands are checked against IVP's names)
-        let vectors = match inp.vectors.map(|v| (v, v.validate(k))) {
-            Some((v, Ok(()))) if self.vectors_consistent(v, k, &mut o) => {
+    /// Phase 1: IVP's vectors for epoch `k`; a missing, invalid or implausible set
+    /// ([`Detection::vectors_consistent`]) is replaced by the last good one extrapolated, and flagged.
+    fn accept_vectors(
+        &mut self,
+        v: Option<&VectorSet>,
+        k: u64,
+        o: &mut DetectOutput,
+    ) -> (VectorSet, u32) {
+        match v.map(|v| (v, v.validate(k))) {
+            Some((v, Ok(()))) if self.vectors_consistent(v, k, o) => {
                 self.last_vectors = Some(*v);
-                *v
-            }
-            Some((_, Ok(()))) => {
-                flags |= cmd_flags::INPUT_SUBSTITUTED;
-                let v = extrapolate_vectors(self.last_vectors.as_ref(), k);
-                self.last_vectors = Some(v);
-                v
+                (*v, 0)
             }
             other => {
-                flags |= cmd_flags::INPUT_SUBSTITUTED;
                 if let Some((_, Err(e))) = other {
                     o.event(Event::new(
                         k,
@@ -424,13 +556,22 @@ impl Detection {
                 }
                 let v = extrapolate_vectors(self.last_vectors.as_ref(), k);
                 self.last_vectors = Some(v);
-                v
+                (v, cmd_flags::INPUT_SUBSTITUTED)
             }
-        };
+        }
+    }
 
-        // 1. ground commands
-        for g in inp.ground.iter().take(MAX_GROUND_PER_CYCLE) {
-            let res = self.execute(g, &vectors);
+    /// Phase 2: the ground commands of this epoch executed in order (checked against this cycle's
+    /// vectors), each replied to and reported.
+    fn execute_ground(
+        &mut self,
+        ground: &[GroundCommand],
+        vectors: &VectorSet,
+        k: u64,
+        o: &mut DetectOutput,
+    ) {
+        for g in ground.iter().take(MAX_GROUND_PER_CYCLE) {
+            let res = self.execute(g, vectors);
             let (acc, text) = match &res {
                 Ok(s) => (1, s.clone()),
                 Err(s) => (0, s.clone()),
@@ -457,14 +598,22 @@ impl Detection {
                 &format!("ground command {}: {text}", g.seq),
             ));
         }
+    }
 
-        let acm = match inp.acm.map(|a| (a, a.validate(k))) {
+    /// Phase 3: ACM's command for epoch `k`; a missing or invalid one is replaced by the last good one
+    /// extrapolated with its own acceleration (or the initial attitude before the first), and flagged.
+    fn accept_acm(
+        &mut self,
+        acm: Option<&AcmCommand>,
+        k: u64,
+        o: &mut DetectOutput,
+    ) -> (AttitudeState, u32) {
+        match acm.map(|a| (a, a.validate(k))) {
             Some((a, Ok(()))) => {
                 self.last_acm = Some(*a);
-                a.state
+                (a.state, 0)
             }
             other => {
-                flags |= cmd_flags::INPUT_SUBSTITUTED;
                 if let Some((_, Err(e))) = other {
                     o.event(Event::new(
                         k,
@@ -473,114 +622,47 @@ impl Detection {
                         &format!("ACM command rejected: {e}"),
                     ));
                 }
-                match &self.last_acm {
+                let s = match &self.last_acm {
                     Some(a) => extrapolate(&a.state, (k.saturating_sub(a.header.epoch)) as f64),
                     None => self.initial,
-                }
+                };
+                (s, cmd_flags::INPUT_SUBSTITUTED)
             }
-        };
+        }
+    }
 
-        let (rate_e, accel_e) = self.ellipsoids();
-        let alpha_min = accel_e.min_axis();
-
-        // 3. ACM's command checked
+    /// Phase 4: ACM's command checked: each constraint's geometry resolved, the celestial and timed
+    /// constraints 4 s ahead ([`Detection::mark_imminent`]), the dynamic limits.
+    fn check_acm(
+        &mut self,
+        acm: &AttitudeState,
+        vectors: &VectorSet,
+        (rate_e, accel_e): RateAccel,
+        k: u64,
+        o: &mut DetectOutput,
+    ) -> AcmCheck {
+        let samples = acm_samples(acm, self.params.lookahead_s);
         let mut evals = [ConsEval::default(); MAX_CONSTRAINTS];
-        let samples = acm_samples(&acm, self.params.lookahead_s);
-        let mut any_imminent = false;
-        let lookahead = self.params.lookahead_s;
-        let timed_margin = self.params.timed_margin_s;
-        let keep_follow = self.params.keep_margin + self.params.follow_margin;
         for (i, slot) in self.table.slots().iter().enumerate() {
             let c = &slot.c;
             if let (Some(ci), Some(bv)) = (
                 vectors.find_inertial(c.celestial.as_str()),
                 vectors.find_body(c.body.as_str()),
             ) {
-                evals[i].geo = Some(Geo {
+                let geo = Geo {
                     c: v3(&ci.dir),
                     nu: v3(&ci.nu),
                     b: v3(&bv.dir),
                     half_angle: c.half_angle,
-                });
-                if let (true, Some(geo)) = (c.is_timed(), &evals[i].geo) {
-                    evals[i].carried = carried_tacc(slot.rt.tacc_cmt, geo, &samples, lookahead, c);
+                };
+                evals[i].geo = Some(geo);
+                if c.is_timed() {
+                    evals[i].carried =
+                        carried_tacc(slot.rt.tacc_cmt, &geo, &samples, self.params.lookahead_s, c);
                 }
             }
         }
-        let joint = self.joint_imminent(&evals, samples[samples.len() - 1], rate_e, accel_e);
-        let roll = self.rollout_imminent(&evals, samples[samples.len() - 1], rate_e, accel_e);
-        for (i, slot) in self.table.slots_mut().iter_mut().enumerate() {
-            let c = slot.c;
-            let Some(geo) = evals[i].geo else {
-                continue;
-            };
-            if c.ctype == ConstraintType::Off {
-                slot.rt.imminent = false;
-                continue;
-            }
-            let (r_l, w_l) = samples[samples.len() - 1];
-            let e_l = geo.eval(&r_l, &w_l, lookahead);
-            let imminent = if !c.is_timed() {
-                let crossed = samples
-                    .iter()
-                    .enumerate()
-                    .any(|(j, (r, _))| geo.theta(r, lookahead * j as f64 / 4.0) < c.half_angle);
-                // [design] margin: the cone edge kept by avoidance, the follow distance, and one cycle
-                // of closing (imminence is only seen at 125 ms granularity)
-                let margin = keep_follow + e_l.closing.max(0.0) * DETECT_PERIOD_S;
-                crossed
-                    || e_l.theta < c.half_angle + e_l.stopping(alpha_min) + margin
-                    || joint & (1 << i) != 0
-                    || roll & (1 << i) != 0
-            } else {
-                slot.rt.tacc_pred = accumulate(
-                    slot.rt.tacc_pred,
-                    e_l.theta < c.half_angle,
-                    c.decay_rate,
-                    DETECT_PERIOD_S,
-                )
-                .min(c.max_time);
-                let t_out = if !e_l.reaches(c.half_angle, alpha_min) {
-                    0.0
-                } else {
-                    exit_time(
-                        e_l.theta,
-                        e_l.closing,
-                        c.half_angle,
-                        e_l.effective_decel(alpha_min),
-                        e_l.exit_rate(&rate_e),
-                    )
-                };
-                let used = slot.rt.tacc_pred.max(evals[i].carried);
-                (t_out > 0.0 && t_out > c.max_time - used - timed_margin) || roll & (1 << i) != 0
-            };
-            if imminent && !slot.rt.imminent {
-                let (sev, kind) = if c.ctype == ConstraintType::Avoid {
-                    (Severity::WarningLo, EventKind::Imminent)
-                } else {
-                    (Severity::WarningLo, EventKind::DetectViolation)
-                };
-                o.event(
-                    Event::new(
-                        k,
-                        sev,
-                        kind,
-                        &format!(
-                            "{} {}: ACM's path within {:.4} rad of the cone in {lookahead} s",
-                            c.ctype,
-                            c.name,
-                            e_l.theta - c.half_angle
-                        ),
-                    )
-                    .with_names([&c.name]),
-                );
-            }
-            slot.rt.imminent = imminent;
-            evals[i].imminent = imminent;
-            if imminent && c.ctype == ConstraintType::Avoid {
-                any_imminent = true;
-            }
-        }
+        let any_imminent = self.mark_imminent(&mut evals, &samples, (rate_e, accel_e), k, o);
         let next_rate = v3(&acm.w) + v3(&acm.a) * DETECT_PERIOD_S;
         let dynamic = accel_e.norm(&v3(&acm.a)) > 1.0 + DYN_TOL
             || rate_e.norm(&v3(&acm.w)) > 1.0 + DYN_TOL
@@ -594,209 +676,347 @@ impl Detection {
             ));
         }
         self.dyn_reported = dynamic;
-        let acm_bad = any_imminent || dynamic;
+        AcmCheck {
+            evals,
+            any_imminent,
+            dynamic,
+        }
+    }
 
-        // 4./5. CMT's own state, engagement, result, merge
-        let prev_mode = self.mode;
-        let mut state: Option<(Rot, Vec3)> = None;
-        if self.engaged {
-            // cycles that were never stepped (a slip in the testbed, or a restart from a checkpoint):
-            // CMT's commanded path went on with the acceleration in force; a result due in between is lost
-            let missed = self
-                .last_epoch
-                .map_or(0, |l| k.saturating_sub(l + 1))
-                .min(1 << 20);
-            for _ in 0..missed {
-                if let Some((r, w)) = self.next {
-                    let (r2, w2, _, _) =
-                        step_limited(&r, &w, &self.a_cmd, DETECT_PERIOD_S, &rate_e, &accel_e);
-                    self.next = Some((r2, w2));
-                }
-            }
-            if self.pending.is_some_and(|p| p < k) {
-                self.pending = None;
-                self.fallback = true;
-                self.fallbacks += 1;
-                o.event(Event::new(
-                    k,
-                    Severity::WarningHi,
-                    EventKind::DeadlineMiss,
-                    "avoidance result due in a skipped cycle: fallback until the next result",
-                ));
-            }
-            state = self.next;
-            if self.pending == Some(k) {
-                self.pending = None;
-                match inp.avoid.map(|r| (r, r.validate(k))) {
-                    Some((r, Ok(()))) => self.apply_result(r, k, &mut o),
-                    other => {
-                        let why = match other {
-                            Some((_, Err(e))) => format!("avoidance result rejected: {e}"),
-                            _ => "avoidance result missing at its apply epoch".to_string(),
-                        };
-                        o.event(Event::new(
-                            k,
-                            Severity::WarningHi,
-                            EventKind::DeadlineMiss,
-                            &why,
-                        ));
-                        self.fallback = true;
-                        self.fallbacks += 1;
-                    }
-                }
-            } else if let Some(r) = inp.avoid {
-                o.event(Event::new(
-                    k,
-                    Severity::WarningLo,
-                    EventKind::MessageRejected,
-                    &format!(
-                        "avoidance result for epoch {} discarded (none due now)",
-                        r.apply_epoch
-                    ),
-                ));
-            }
-        } else if acm_bad {
-            // engage: CMT continues from its last command, propagated one cycle, with zero acceleration
-            // until the first avoidance result (SPEC §5.1)
-            let s0 = match &self.out {
-                Some(p) => {
-                    let (r, w, _, _) = step_limited(
-                        &rot(&p.q),
-                        &v3(&p.w),
-                        &v3(&p.a),
-                        DETECT_PERIOD_S,
-                        &rate_e,
-                        &accel_e,
-                    );
-                    (r, w)
-                }
-                None => (rot(&acm.q), rate_e.limit(&v3(&acm.w))),
+    /// Phase 4, the constraints: each one's imminence on ACM's sampled path decided (the closed forms
+    /// of SPEC §4, the joint and rollout tests), recorded in the table and `evals`, and reported when
+    /// it starts. Returns whether some AVOID constraint is imminent.
+    fn mark_imminent(
+        &mut self,
+        evals: &mut [ConsEval; MAX_CONSTRAINTS],
+        samples: &[(Rot, Vec3); 5],
+        (rate_e, accel_e): RateAccel,
+        k: u64,
+        o: &mut DetectOutput,
+    ) -> bool {
+        let end = samples[samples.len() - 1];
+        let joint = self.joint_imminent(evals, end, rate_e, accel_e);
+        let roll = self.rollout_imminent(evals, end, rate_e, accel_e);
+        let p = &self.params;
+        let alpha_min = accel_e.min_axis();
+        let mut any_imminent = false;
+        for (i, slot) in self.table.slots_mut().iter_mut().enumerate() {
+            let c = slot.c;
+            let Some(geo) = evals[i].geo else {
+                continue;
             };
-            state = Some(s0);
-            self.engaged = true;
-            self.a_cmd = Vec3::zeros();
-            self.fallback = false;
-            self.coasting = true;
-            self.pending = None;
-            self.away_s = 0.0;
-            self.route = Route::default();
-            self.mode = if any_imminent {
+            if c.ctype == ConstraintType::Off {
+                slot.rt.imminent = false;
+                continue;
+            }
+            let (r_l, w_l) = end;
+            let e_l = geo.eval(&r_l, &w_l, p.lookahead_s);
+            let imminent = if !c.is_timed() {
+                hard_imminent(&geo, &c, samples, &e_l, p, alpha_min)
+                    || joint & (1 << i) != 0
+                    || roll & (1 << i) != 0
+            } else {
+                slot.rt.tacc_pred = accumulate(
+                    slot.rt.tacc_pred,
+                    e_l.theta < c.half_angle,
+                    c.decay_rate,
+                    DETECT_PERIOD_S,
+                )
+                .min(c.max_time);
+                let used = slot.rt.tacc_pred.max(evals[i].carried);
+                timed_imminent(&c, &e_l, used, p, alpha_min, &rate_e) || roll & (1 << i) != 0
+            };
+            if imminent && !slot.rt.imminent {
+                let kind = if c.ctype == ConstraintType::Avoid {
+                    EventKind::Imminent
+                } else {
+                    EventKind::DetectViolation
+                };
+                o.event(
+                    Event::new(
+                        k,
+                        Severity::WarningLo,
+                        kind,
+                        &format!(
+                            "{} {}: ACM's path within {:.4} rad of the cone in {} s",
+                            c.ctype,
+                            c.name,
+                            e_l.theta - c.half_angle,
+                            p.lookahead_s
+                        ),
+                    )
+                    .with_names([&c.name]),
+                );
+            }
+            slot.rt.imminent = imminent;
+            evals[i].imminent = imminent;
+            if imminent && c.ctype == ConstraintType::Avoid {
+                any_imminent = true;
+            }
+        }
+        any_imminent
+    }
+
+    /// Phase 5, engaged: CMT's own state at `k` (the previous command propagated by one cycle, and by
+    /// the acceleration in force over cycles never stepped), then the avoidance result due at `k`
+    /// applied, or the fallback taken when it is missing, invalid or was due in a skipped cycle.
+    fn advance(
+        &mut self,
+        avoid: Option<&AvoidResult>,
+        k: u64,
+        (rate_e, accel_e): RateAccel,
+        o: &mut DetectOutput,
+    ) {
+        let Engagement::Engaged(e) = &mut self.engagement else {
+            return;
+        };
+        // cycles that were never stepped (a slip in the testbed, or a restart from a checkpoint):
+        // CMT's commanded path went on with the acceleration in force; a result due in between is lost
+        let missed = self
+            .last_epoch
+            .map_or(0, |l| k.saturating_sub(l + 1))
+            .min(1 << 20);
+        for _ in 0..missed {
+            let (r, w) = e.next;
+            let (r2, w2, _, _) = step_limited(&r, &w, &e.a_cmd, DETECT_PERIOD_S, &rate_e, &accel_e);
+            e.next = (r2, w2);
+        }
+        if e.pending.is_some_and(|p| p < k) {
+            e.pending = None;
+            e.drive = e.drive.missed();
+            self.fallbacks += 1;
+            o.event(Event::new(
+                k,
+                Severity::WarningHi,
+                EventKind::DeadlineMiss,
+                "avoidance result due in a skipped cycle: fallback until the next result",
+            ));
+        }
+        if e.pending == Some(k) {
+            e.pending = None;
+            match avoid.map(|r| (r, r.validate(k))) {
+                Some((r, Ok(()))) => self.apply_result(r, k, o),
+                other => {
+                    let why = match other {
+                        Some((_, Err(err))) => format!("avoidance result rejected: {err}"),
+                        _ => "avoidance result missing at its apply epoch".to_string(),
+                    };
+                    o.event(Event::new(
+                        k,
+                        Severity::WarningHi,
+                        EventKind::DeadlineMiss,
+                        &why,
+                    ));
+                    e.drive = e.drive.missed();
+                    self.fallbacks += 1;
+                }
+            }
+        } else if let Some(r) = avoid {
+            o.event(Event::new(
+                k,
+                Severity::WarningLo,
+                EventKind::MessageRejected,
+                &format!(
+                    "avoidance result for epoch {} discarded (none due now)",
+                    r.apply_epoch
+                ),
+            ));
+        }
+    }
+
+    /// Phase 5, not engaged and ACM's command bad: engage. CMT continues from its last command,
+    /// propagated one cycle, coasting with zero acceleration until the first avoidance result
+    /// (SPEC §5.1).
+    fn engage(
+        &mut self,
+        acm: &AttitudeState,
+        check: &AcmCheck,
+        (rate_e, accel_e): RateAccel,
+        k: u64,
+        o: &mut DetectOutput,
+    ) {
+        let next = match &self.out {
+            Some(p) => {
+                let (r, w, _, _) = step_limited(
+                    &rot(&p.q),
+                    &v3(&p.w),
+                    &v3(&p.a),
+                    DETECT_PERIOD_S,
+                    &rate_e,
+                    &accel_e,
+                );
+                (r, w)
+            }
+            None => (rot(&acm.q), rate_e.limit(&v3(&acm.w))),
+        };
+        self.engagement = Engagement::Engaged(Engaged {
+            mode: if check.any_imminent {
                 Mode::Escape
             } else {
                 Mode::Clear
-            };
-            let names: HVec<Name, MAX_CONSTRAINTS> = self
-                .table
-                .slots()
-                .iter()
-                .filter(|s| s.rt.imminent && s.c.ctype == ConstraintType::Avoid)
-                .map(|s| s.c.name)
-                .collect();
-            o.event(
-                Event::new(
-                    k,
-                    Severity::WarningHi,
-                    EventKind::Engaged,
-                    if dynamic && !any_imminent {
-                        "avoidance engaged: ACM command not realizable"
-                    } else {
-                        "avoidance engaged: imminent violation of an AVOID constraint"
-                    },
-                )
-                .with_names(names.iter()),
-            );
-        }
-
-        // the coast guard ([design]): coasting on to the first result must leave it able to stop
-        if self.engaged && self.coasting && !self.fallback {
-            if let Some(s) = state {
-                let apply = self
-                    .pending
-                    .unwrap_or(k.next_multiple_of(AVOID_PERIOD_CYCLES) + AVOID_PERIOD_CYCLES);
-                let l = apply.saturating_sub(k) as f64 * DETECT_PERIOD_S;
-                if let Some(i) = self.coast_unsafe(&evals, s, l, accel_e) {
-                    self.coasting = false;
-                    self.fallback = true;
-                    let name = self.table.slots()[i].c.name;
-                    o.event(
-                        Event::new(
-                            k,
-                            Severity::WarningHi,
-                            EventKind::Imminent,
-                            &format!(
-                                "coast guard: coasting {l} s to the first avoidance result would \
-                                 leave {name} unstoppable; detection's escape until the result"
-                            ),
-                        )
-                        .with_names([&name]),
-                    );
-                }
-            }
-        }
-
-        if self.engaged && self.fallback {
-            self.a_cmd = self.fallback_accel(
-                state.unwrap_or((rot(&acm.q), v3(&acm.w))),
-                &acm,
-                &vectors,
+            },
+            next,
+            a_cmd: Vec3::zeros(),
+            pending: None,
+            drive: Drive::Coast,
+            away_s: 0.0,
+            route: Route::default(),
+        });
+        let names: HVec<Name, MAX_CONSTRAINTS> = self
+            .table
+            .slots()
+            .iter()
+            .filter(|s| s.rt.imminent && s.c.ctype == ConstraintType::Avoid)
+            .map(|s| s.c.name)
+            .collect();
+        o.event(
+            Event::new(
                 k,
-            );
-            flags |= cmd_flags::AVOID_FALLBACK;
-        }
+                Severity::WarningHi,
+                EventKind::Engaged,
+                if check.dynamic && !check.any_imminent {
+                    "avoidance engaged: ACM command not realizable"
+                } else {
+                    "avoidance engaged: imminent violation of an AVOID constraint"
+                },
+            )
+            .with_names(names.iter()),
+        );
+    }
 
-        // merge (SPEC §5.8)
-        if self.engaged && !acm_bad {
-            if let Some((r, w)) = state {
-                let close_att = attitude_angle(&r, &rot(&acm.q)) <= self.params.merge_angle;
-                let close_rate = (v3(&acm.w) - w).norm() <= alpha_min * DETECT_PERIOD_S;
-                if close_att && close_rate && self.merge_coast_clear(&evals, &acm, alpha_min) {
-                    self.disengage();
-                    flags |= cmd_flags::MERGED;
-                    o.event(Event::new(
-                        k,
-                        Severity::ActivityHi,
-                        EventKind::Rejoined,
-                        "CMT rejoined ACM's command",
-                    ));
-                }
-            }
-        }
-
-        // 6. the command
-        let out = if self.engaged {
-            let (r, w) = state.unwrap_or((rot(&acm.q), rate_e.limit(&v3(&acm.w))));
-            let (r2, w2, a_eff, clipped) =
-                step_limited(&r, &w, &self.a_cmd, DETECT_PERIOD_S, &rate_e, &accel_e);
-            self.next = Some((r2, w2));
-            if clipped {
-                flags |= cmd_flags::RATE_CLIPPED;
-            }
-            if rate_e.norm(&w) > 1.0 + DYN_TOL {
-                // only after the ellipsoids shrank under CMT (controller switch, ground resize): the rate
-                // is being brought back inside as fast as the new acceleration ellipsoid allows
-                flags |= cmd_flags::LIMITS_TRANSIENT;
-            }
-            flags |= cmd_flags::ENGAGED;
-            AttitudeState {
-                q: quat(&r),
-                w: arr(&w),
-                a: arr(&a_eff),
-            }
-        } else {
-            self.mode = Mode::Pass;
-            self.next = None;
-            acm
+    /// Phase 6, the coast guard ([design]): coasting on to the first result must leave CMT able to
+    /// stop; where it would not ([`Detection::coast_unsafe`]), detection's fallback takes over until
+    /// the result.
+    fn coast_guard(
+        &mut self,
+        evals: &[ConsEval],
+        k: u64,
+        accel_e: Ellipsoid,
+        o: &mut DetectOutput,
+    ) {
+        let Engagement::Engaged(e) = &self.engagement else {
+            return;
         };
-        if self.mode != prev_mode {
-            o.event(Event::new(
-                k,
-                Severity::ActivityHi,
-                EventKind::ModeChange,
-                &format!("mode {prev_mode} -> {}", self.mode),
-            ));
+        if e.drive != Drive::Coast {
+            return;
         }
+        let apply = e
+            .pending
+            .unwrap_or(k.next_multiple_of(AVOID_PERIOD_CYCLES) + AVOID_PERIOD_CYCLES);
+        let l = apply.saturating_sub(k) as f64 * DETECT_PERIOD_S;
+        let Some(i) = self.coast_unsafe(evals, e.next, l, accel_e) else {
+            return;
+        };
+        if let Engagement::Engaged(e) = &mut self.engagement {
+            e.drive = Drive::Fallback {
+                first_missed: false,
+            };
+        }
+        let name = self.table.slots()[i].c.name;
+        o.event(
+            Event::new(
+                k,
+                Severity::WarningHi,
+                EventKind::Imminent,
+                &format!(
+                    "coast guard: coasting {l} s to the first avoidance result would \
+                     leave {name} unstoppable; detection's escape until the result"
+                ),
+            )
+            .with_names([&name]),
+        );
+    }
 
-        // CMT-attitude accumulators and separations
+    /// Phase 7: on the fallback, its acceleration for this cycle ([`Detection::fallback_accel`]).
+    /// Returns the command's flag.
+    fn fallback(&mut self, acm: &AttitudeState, vectors: &VectorSet, k: u64) -> u32 {
+        let Engagement::Engaged(e) = &self.engagement else {
+            return 0;
+        };
+        if !matches!(e.drive, Drive::Fallback { .. }) {
+            return 0;
+        }
+        let a = self.fallback_accel(e, acm, vectors, k);
+        if let Engagement::Engaged(e) = &mut self.engagement {
+            e.a_cmd = a;
+        }
+        cmd_flags::AVOID_FALLBACK
+    }
+
+    /// Phase 8, the merge (SPEC §5.8): engaged with ACM's command good again, CMT rejoins it when
+    /// close in attitude and rate and a re-engagement would still stop outside every hard AVOID cone
+    /// ([`coast_clear`]). Returns the command's flag.
+    fn merge(
+        &mut self,
+        acm: &AttitudeState,
+        check: &AcmCheck,
+        alpha_min: f64,
+        k: u64,
+        o: &mut DetectOutput,
+    ) -> u32 {
+        let Engagement::Engaged(e) = &self.engagement else {
+            return 0;
+        };
+        if check.bad() {
+            return 0;
+        }
+        let (r, w) = e.next;
+        let close_att = attitude_angle(&r, &rot(&acm.q)) <= self.params.merge_angle;
+        let close_rate = (v3(&acm.w) - w).norm() <= alpha_min * DETECT_PERIOD_S;
+        if !(close_att && close_rate && self.merge_coast_clear(&check.evals, acm, alpha_min)) {
+            return 0;
+        }
+        self.disengage();
+        o.event(Event::new(
+            k,
+            Severity::ActivityHi,
+            EventKind::Rejoined,
+            "CMT rejoined ACM's command",
+        ));
+        cmd_flags::MERGED
+    }
+
+    /// Phase 9, the command: engaged, CMT's state stepped with the acceleration in force (limited to
+    /// the ellipsoids), which gives the next cycle's state; otherwise ACM's command. Returns it and
+    /// its flags.
+    fn command(
+        &mut self,
+        acm: &AttitudeState,
+        (rate_e, accel_e): RateAccel,
+    ) -> (AttitudeState, u32) {
+        let Engagement::Engaged(e) = &mut self.engagement else {
+            return (*acm, 0);
+        };
+        let (r, w) = e.next;
+        let (r2, w2, a_eff, clipped) =
+            step_limited(&r, &w, &e.a_cmd, DETECT_PERIOD_S, &rate_e, &accel_e);
+        e.next = (r2, w2);
+        let mut flags = cmd_flags::ENGAGED;
+        if clipped {
+            flags |= cmd_flags::RATE_CLIPPED;
+        }
+        if rate_e.norm(&w) > 1.0 + DYN_TOL {
+            // only after the ellipsoids shrank under CMT (controller switch, ground resize): the rate
+            // is being brought back inside as fast as the new acceleration ellipsoid allows
+            flags |= cmd_flags::LIMITS_TRANSIENT;
+        }
+        let out = AttitudeState {
+            q: quat(&r),
+            w: arr(&w),
+            a: arr(&a_eff),
+        };
+        (out, flags)
+    }
+
+    /// Phase 10: the timed accumulators and the separations of CMT's command `out`, with the timed
+    /// entries and exits reported. Returns the telemetry's per-constraint part.
+    fn update_cmt_attitude(
+        &mut self,
+        out: &AttitudeState,
+        evals: &[ConsEval],
+        k: u64,
+        o: &mut DetectOutput,
+    ) -> DetectTelemetry {
         let r_out = rot(&out.q);
         let n = self.table.len();
         let mut tel = empty_telemetry();
@@ -814,25 +1034,7 @@ impl Detection {
                 slot.rt.tacc_cmt =
                     accumulate(slot.rt.tacc_cmt, inside, slot.c.decay_rate, DETECT_PERIOD_S);
                 if inside != slot.rt.inside && slot.c.ctype != ConstraintType::Off {
-                    o.event(
-                        Event::new(
-                            k,
-                            Severity::ActivityLo,
-                            if inside {
-                                EventKind::TimedEntry
-                            } else {
-                                EventKind::TimedExit
-                            },
-                            &format!(
-                                "{} timed cone {}: accumulator {:.3} s of {} s",
-                                if inside { "entered" } else { "left" },
-                                slot.c.name,
-                                slot.rt.tacc_cmt,
-                                slot.c.max_time
-                            ),
-                        )
-                        .with_names([&slot.c.name]),
-                    );
+                    o.event(timed_event(k, slot, inside));
                 }
             }
             slot.rt.inside = inside;
@@ -842,58 +1044,70 @@ impl Detection {
             }
         }
         tel.n_constraints = n as u32;
+        tel
+    }
 
-        // 7. avoidance release
-        if self.engaged && k.is_multiple_of(AVOID_PERIOD_CYCLES) {
-            o.request = Some(self.request(k, &out, &acm, &vectors, dynamic));
-            self.pending = Some(k + AVOID_PERIOD_CYCLES);
-        }
-
-        o.cmd = CmtCommand {
-            header: Header::new(k, self.seq),
-            state: out,
-            mode: self.mode.code(),
-            flags,
-            controller: self.limits.active,
-            _pad: 0,
+    /// Phase 11: every 16th cycle while engaged, the avoidance request, its result due at `k + 16`.
+    fn release(
+        &mut self,
+        k: u64,
+        out: &AttitudeState,
+        acm: &AttitudeState,
+        vectors: &VectorSet,
+        dynamic: bool,
+    ) -> Option<AvoidRequest> {
+        let Engagement::Engaged(e) = &self.engagement else {
+            return None;
         };
-        tel.header = Header::new(k, self.seq);
-        tel.cmd = o.cmd;
-        tel.acm = acm;
+        if !k.is_multiple_of(AVOID_PERIOD_CYCLES) {
+            return None;
+        }
+        let req = self.request(e, k, out, acm, vectors, dynamic);
+        if let Engagement::Engaged(e) = &mut self.engagement {
+            e.pending = Some(k + AVOID_PERIOD_CYCLES);
+        }
+        Some(req)
+    }
+
+    /// Phase 12: the telemetry's header, command, ACM's command, limits and route progress.
+    fn fill_telemetry(
+        &self,
+        tel: &mut DetectTelemetry,
+        cmd: &CmtCommand,
+        acm: &AttitudeState,
+        dynamic: bool,
+        (rate_e, accel_e): RateAccel,
+    ) {
+        tel.header = Header::new(cmd.header.epoch, self.seq);
+        tel.cmd = *cmd;
+        tel.acm = *acm;
         tel.controller = self.limits.active;
         tel.dynamic_violation = dynamic as u32;
-        tel.rate_ratio = rate_e.norm(&v3(&out.w));
-        tel.accel_ratio = accel_e.norm(&v3(&out.a));
-        if self.engaged {
-            self.route_telemetry(&r_out, &mut tel);
+        tel.rate_ratio = rate_e.norm(&v3(&cmd.state.w));
+        tel.accel_ratio = accel_e.norm(&v3(&cmd.state.a));
+        if let Engagement::Engaged(e) = &self.engagement {
+            route_telemetry(&e.route, &rot(&cmd.state.q), tel);
         }
-        o.telemetry = tel;
-        self.out = Some(out);
-        self.last_epoch = Some(k);
-        let _ = t;
-        o
     }
 
     fn disengage(&mut self) {
-        self.engaged = false;
-        self.pending = None;
-        self.fallback = false;
-        self.coasting = false;
-        self.a_cmd = Vec3::zeros();
-        self.away_s = 0.0;
-        self.route = Route::default();
+        self.engagement = Engagement::Idle;
         for s in self.table.slots_mut() {
             s.rt.orientation = 0;
         }
     }
 
+    /// Apply a valid avoidance result due now: its acceleration, mode, latches, DROP/KEEP timer and
+    /// route, with its events; a demotion when its timer ran out.
     fn apply_result(&mut self, r: &AvoidResult, k: u64, o: &mut DetectOutput) {
-        self.fallback = false;
-        self.coasting = false;
+        let Engagement::Engaged(e) = &mut self.engagement else {
+            return;
+        };
+        e.drive = Drive::Result;
         self.results_applied += 1;
-        self.a_cmd = v3(&r.accel);
+        e.a_cmd = v3(&r.accel);
         // the result's mode is valid (checked by validate); PASS is not a mode avoidance can choose
-        self.mode = match Mode::try_from(r.mode) {
+        e.mode = match Mode::try_from(r.mode) {
             Ok(Mode::Pass) | Err(_) => Mode::Escape,
             Ok(m) => m,
         };
@@ -905,9 +1119,9 @@ impl Detection {
                 }
             }
         }
-        self.away_s = r.away_s;
-        self.route = r.route;
-        self.route_event(r, k, o);
+        e.away_s = r.away_s;
+        e.route = r.route;
+        route_event(r, k, o);
         if r.goal_compliant == 0 {
             o.event(Event::new(
                 k,
@@ -917,55 +1131,13 @@ impl Detection {
             ));
         }
         if r.demote != 0 {
-            self.demote(k, o);
-        }
-    }
-
-    /// The event of a result's route (planned, stall, no route, unknown), with avoidance's note.
-    fn route_event(&self, r: &AvoidResult, k: u64, o: &mut DetectOutput) {
-        let (sev, kind) = match RouteEvent::try_from(r.route.event) {
-            Ok(RouteEvent::Planned) => (Severity::ActivityHi, EventKind::RoutePlanned),
-            Ok(RouteEvent::Stall) => (Severity::WarningLo, EventKind::Stall),
-            Ok(RouteEvent::NoRoute) => (Severity::WarningHi, EventKind::NoRoute),
-            Ok(RouteEvent::Unknown) => (Severity::WarningLo, EventKind::RouteUnknown),
-            _ => return,
-        };
-        o.event(Event::new(k, sev, kind, r.note.as_str()));
-    }
-
-    /// SPEC §5.9: demote to DETECT every AVOID constraint whose celestial vector is not the Sun, and every
-    /// Sun constraint marked DROP.
-    fn demote(&mut self, k: u64, o: &mut DetectOutput) {
-        let mut names: HVec<Name, MAX_CONSTRAINTS> = HVec::new();
-        for i in 0..self.table.len() {
-            let c = self.table.slots()[i].c;
-            if c.ctype == ConstraintType::Avoid && (!c.sun || c.drop_keep == DropKeep::Drop) {
-                self.table.set_type(i, ConstraintType::Detect);
-                let _ = names.push(c.name);
-            }
-        }
-        self.away_s = 0.0;
-        if !names.is_empty() {
-            o.event(
-                Event::new(
-                    k,
-                    Severity::WarningHi,
-                    EventKind::Demotion,
-                    if self.route.status == RouteStatus::NoRoute.code() {
-                        "goal not reached within the DROP/KEEP timeout and no route to it exists \
-                         with these constraints: demoted to DETECT"
-                    } else {
-                        "goal not reached within the DROP/KEEP timeout and no route to it is \
-                         known: constraints demoted to DETECT"
-                    },
-                )
-                .with_names(names.iter()),
-            );
+            demote(&mut self.table, e, k, o);
         }
     }
 
     fn request(
         &self,
+        e: &Engaged,
         k: u64,
         out: &AttitudeState,
         acm: &AttitudeState,
@@ -978,7 +1150,7 @@ impl Detection {
             cmt: AttitudeState {
                 q: out.q,
                 w: out.w,
-                a: arr(&self.a_cmd),
+                a: arr(&e.a_cmd),
             },
             acm: *acm,
             vectors: *vectors,
@@ -988,10 +1160,10 @@ impl Detection {
             runtime: [ConstraintRuntime::default(); MAX_CONSTRAINTS],
             limits: self.limits,
             params: self.params,
-            away_s: self.away_s,
+            away_s: e.away_s,
             dynamic_violation: dynamic as u32,
             _pad2: 0,
-            route: self.route,
+            route: e.route,
         };
         for (i, s) in self.table.slots().iter().enumerate() {
             req.constraints[i] = s.c.to_entry();
@@ -1042,17 +1214,18 @@ impl Detection {
     /// Re-evaluated every cycle until a valid result arrives.
     fn fallback_accel(
         &self,
-        (r, w): (Rot, Vec3),
+        e: &Engaged,
         acm: &AttitudeState,
         vectors: &VectorSet,
         k: u64,
     ) -> Vec3 {
+        let (r, w) = e.next;
         let out = AttitudeState {
             q: quat(&r),
             w: arr(&w),
-            a: arr(&self.a_cmd),
+            a: arr(&e.a_cmd),
         };
-        let req = self.request(k, &out, acm, vectors, false);
+        let req = self.request(e, k, &out, acm, vectors, false);
         let Some(ctx) = Ctx::from_request(&req) else {
             return Vec3::zeros();
         };
@@ -1067,25 +1240,6 @@ impl Detection {
 }
 
 impl Detection {
-    /// Goal error and route progress of CMT's command this cycle, from the route of the last result:
-    /// the angle to its goal, and the angle to the waypoint followed plus the route beyond it.
-    fn route_telemetry(&self, r: &Rot, tel: &mut DetectTelemetry) {
-        let rt = &self.route;
-        tel.route_status = rt.status;
-        if rt.status == RouteStatus::None.code() {
-            return;
-        }
-        tel.goal_err = attitude_angle(r, &rot(&rt.goal_q));
-        if rt.status == RouteStatus::Planned.code() {
-            let target = match rt.waypoints.get(rt.next as usize) {
-                Some(w) if rt.next < rt.n_waypoints => rot(w),
-                _ => rot(&rt.goal_q),
-            };
-            tel.route_left = attitude_angle(r, &target) + rt.tail;
-            tel.route_wp = (rt.n_waypoints - rt.next) as i32;
-        }
-    }
-
     /// This cycle's hard AVOID constraints whose vectors IVP knows: (slot, geometry).
     fn hard_cones<'a>(&'a self, evals: &'a [ConsEval]) -> impl Iterator<Item = (usize, Geo)> + 'a {
         self.table
@@ -1202,6 +1356,134 @@ impl Detection {
         let hard: HVec<Geo, MAX_CONSTRAINTS> = self.hard_cones(evals).map(|(_, g)| g).collect();
         let margin = self.params.keep_margin + self.params.follow_margin;
         coast_clear(&hard, acm, alpha_min, margin)
+    }
+}
+
+/// Is a hard constraint imminent on ACM's sampled path by the closed forms of SPEC §4.1: a sample
+/// inside the cone, or at the end of the look-ahead (`e_l`) closer than the stopping distance at
+/// `alpha_min` plus the margins?
+fn hard_imminent(
+    geo: &Geo,
+    c: &Constraint,
+    samples: &[(Rot, Vec3); 5],
+    e_l: &Eval,
+    p: &CmtParams,
+    alpha_min: f64,
+) -> bool {
+    let lookahead = p.lookahead_s;
+    let crossed = samples
+        .iter()
+        .enumerate()
+        .any(|(j, (r, _))| geo.theta(r, lookahead * j as f64 / 4.0) < c.half_angle);
+    // [design] margin: the cone edge kept by avoidance, the follow distance, and one cycle of closing
+    // (imminence is only seen at 125 ms granularity)
+    let margin = p.keep_margin + p.follow_margin + e_l.closing.max(0.0) * DETECT_PERIOD_S;
+    crossed || e_l.theta < c.half_angle + e_l.stopping(alpha_min) + margin
+}
+
+/// Is a timed constraint imminent by SPEC §4.2: at the end of the look-ahead (`e_l`), the time its
+/// body vector would still spend inside exceeds the budget left after `used` s and the timed margin?
+fn timed_imminent(
+    c: &Constraint,
+    e_l: &Eval,
+    used: f64,
+    p: &CmtParams,
+    alpha_min: f64,
+    rate_e: &Ellipsoid,
+) -> bool {
+    let t_out = if !e_l.reaches(c.half_angle, alpha_min) {
+        0.0
+    } else {
+        exit_time(
+            e_l.theta,
+            e_l.closing,
+            c.half_angle,
+            e_l.effective_decel(alpha_min),
+            e_l.exit_rate(rate_e),
+        )
+    };
+    t_out > 0.0 && t_out > c.max_time - used - p.timed_margin_s
+}
+
+/// The event of CMT's attitude entering or leaving a timed cone.
+fn timed_event(k: u64, slot: &Slot, inside: bool) -> Event {
+    Event::new(
+        k,
+        Severity::ActivityLo,
+        if inside {
+            EventKind::TimedEntry
+        } else {
+            EventKind::TimedExit
+        },
+        &format!(
+            "{} timed cone {}: accumulator {:.3} s of {} s",
+            if inside { "entered" } else { "left" },
+            slot.c.name,
+            slot.rt.tacc_cmt,
+            slot.c.max_time
+        ),
+    )
+    .with_names([&slot.c.name])
+}
+
+/// The event of a result's route (planned, stall, no route, unknown), with avoidance's note.
+fn route_event(r: &AvoidResult, k: u64, o: &mut DetectOutput) {
+    let (sev, kind) = match RouteEvent::try_from(r.route.event) {
+        Ok(RouteEvent::Planned) => (Severity::ActivityHi, EventKind::RoutePlanned),
+        Ok(RouteEvent::Stall) => (Severity::WarningLo, EventKind::Stall),
+        Ok(RouteEvent::NoRoute) => (Severity::WarningHi, EventKind::NoRoute),
+        Ok(RouteEvent::Unknown) => (Severity::WarningLo, EventKind::RouteUnknown),
+        _ => return,
+    };
+    o.event(Event::new(k, sev, kind, r.note.as_str()));
+}
+
+/// SPEC §5.9: demote to DETECT every AVOID constraint whose celestial vector is not the Sun, and every
+/// Sun constraint marked DROP; the DROP/KEEP timer restarts.
+fn demote(table: &mut Table, e: &mut Engaged, k: u64, o: &mut DetectOutput) {
+    let mut names: HVec<Name, MAX_CONSTRAINTS> = HVec::new();
+    for i in 0..table.len() {
+        let c = table.slots()[i].c;
+        if c.ctype == ConstraintType::Avoid && (!c.sun || c.drop_keep == DropKeep::Drop) {
+            table.set_type(i, ConstraintType::Detect);
+            let _ = names.push(c.name);
+        }
+    }
+    e.away_s = 0.0;
+    if !names.is_empty() {
+        o.event(
+            Event::new(
+                k,
+                Severity::WarningHi,
+                EventKind::Demotion,
+                if e.route.status == RouteStatus::NoRoute.code() {
+                    "goal not reached within the DROP/KEEP timeout and no route to it exists \
+                     with these constraints: demoted to DETECT"
+                } else {
+                    "goal not reached within the DROP/KEEP timeout and no route to it is \
+                     known: constraints demoted to DETECT"
+                },
+            )
+            .with_names(names.iter()),
+        );
+    }
+}
+
+/// Goal error and route progress of CMT's command `r` this cycle, from the route of the last result:
+/// the angle to its goal, and the angle to the waypoint followed plus the route beyond it.
+fn route_telemetry(rt: &Route, r: &Rot, tel: &mut DetectTelemetry) {
+    tel.route_status = rt.status;
+    if rt.status == RouteStatus::None.code() {
+        return;
+    }
+    tel.goal_err = attitude_angle(r, &rot(&rt.goal_q));
+    if rt.status == RouteStatus::Planned.code() {
+        let target = match rt.waypoints.get(rt.next as usize) {
+            Some(w) if rt.next < rt.n_waypoints => rot(w),
+            _ => rot(&rt.goal_q),
+        };
+        tel.route_left = attitude_angle(r, &target) + rt.tail;
+        tel.route_wp = (rt.n_waypoints - rt.next) as i32;
     }
 }
 
@@ -1327,18 +1609,29 @@ pub fn empty_telemetry() -> DetectTelemetry {
 }
 
 impl Detection {
-    /// The state to resume from after a restart ([`Detection::restore`]).
     /// The epoch at which the outstanding avoidance result is due, if one is.
     pub fn pending_result(&self) -> Option<u64> {
-        self.pending
+        match &self.engagement {
+            Engagement::Engaged(e) => e.pending,
+            Engagement::Idle => None,
+        }
     }
 
+    /// The state to resume from after a restart ([`Detection::restore`]). While not engaged, the
+    /// engagement's fields are zero (PASS, no predicted state, no result pending, no route).
     pub fn checkpoint(&self) -> ipc_types::DetectCheckpoint {
         use ipc_types::DetectCheckpoint;
+        let e = match &self.engagement {
+            Engagement::Engaged(e) => Some(e),
+            Engagement::Idle => None,
+        };
+        let next = e.map(|e| e.next);
+        let pending = e.and_then(|e| e.pending);
+        let (fallback, coasting) = e.map_or((false, false), |e| e.drive.bits());
         let mut cp = DetectCheckpoint {
             header: Header::new(self.last_epoch.unwrap_or(0), self.seq),
             n_constraints: self.table.len() as u32,
-            mode: self.mode.code(),
+            mode: self.mode().code(),
             constraints: [Default::default(); MAX_CONSTRAINTS],
             runtime: [ConstraintRuntime::default(); MAX_CONSTRAINTS],
             runtime_flags: [0; MAX_CONSTRAINTS],
@@ -1347,11 +1640,11 @@ impl Detection {
             flags: 0,
             _pad: 0,
             out: self.out.unwrap_or_default(),
-            next_q: self.next.map_or([0.0, 0.0, 0.0, 1.0], |(r, _)| quat(&r)),
-            next_w: self.next.map_or([0.0; 3], |(_, w)| arr(&w)),
-            a_cmd: arr(&self.a_cmd),
-            pending: self.pending.unwrap_or(0),
-            away_s: self.away_s,
+            next_q: next.map_or([0.0, 0.0, 0.0, 1.0], |(r, _)| quat(&r)),
+            next_w: next.map_or([0.0; 3], |(_, w)| arr(&w)),
+            a_cmd: e.map_or([0.0; 3], |e| arr(&e.a_cmd)),
+            pending: pending.unwrap_or(0),
+            away_s: e.map_or(0.0, |e| e.away_s),
             seq: self.seq,
             results_applied: self.results_applied,
             fallbacks: self.fallbacks,
@@ -1361,7 +1654,7 @@ impl Detection {
             _pad2: 0,
             ivp_anchor: self.ivp_anchor,
             ivp_track: self.ivp_track.unwrap_or_default(),
-            route: self.route,
+            route: e.map_or(Route::default(), |e| e.route),
         };
         for (i, s) in self.table.slots().iter().enumerate() {
             cp.constraints[i] = s.c.to_entry();
@@ -1374,16 +1667,16 @@ impl Detection {
             cp.runtime_flags[i] = s.rt.detect_reported as u32 | (s.rt.inside as u32) << 1;
         }
         let bits = [
-            self.engaged,
-            self.fallback,
+            e.is_some(),
+            fallback,
             self.out.is_some(),
-            self.next.is_some(),
-            self.pending.is_some(),
+            next.is_some(),
+            pending.is_some(),
             self.dyn_reported,
             self.last_acm.is_some(),
             self.last_vectors.is_some(),
             self.ivp_track.is_some(),
-            self.coasting,
+            coasting,
         ];
         for (b, on) in bits.iter().enumerate() {
             cp.flags |= (*on as u32) << b;
@@ -1392,7 +1685,9 @@ impl Detection {
     }
 
     /// Resume from a checkpoint. The checkpoint is validated like any message: a corrupt one is an error
-    /// and the caller starts fresh instead.
+    /// and the caller starts fresh instead. Corrupt includes an engagement state no detection can be
+    /// in: engaged in PASS or without a predicted state; not engaged with any of the engagement's
+    /// fields set.
     pub fn restore(
         cp: &ipc_types::DetectCheckpoint,
         initial: AttitudeState,
@@ -1437,26 +1732,12 @@ impl Detection {
         cp.out
             .validate("checkpoint command")
             .map_err(|e| e.to_string())?;
-        d.mode = Mode::try_from(cp.mode).map_err(|e| e.to_string())?;
-        d.engaged = bit(0);
-        d.fallback = bit(1);
-        d.coasting = bit(9);
+        let mode = Mode::try_from(cp.mode).map_err(|e| e.to_string())?;
+        cp.route
+            .validate()
+            .map_err(|e| format!("checkpoint route: {e}"))?;
+        d.engagement = restore_engagement(cp, mode)?;
         d.out = bit(2).then_some(cp.out);
-        d.next = if bit(3) {
-            // exactly as checkpointed: renormalising moves the last bit of some quaternions
-            let r = cmt_math::rot_exact(&cp.next_q).ok_or_else(|| {
-                format!("checkpoint next_q {:?} is not a unit quaternion", cp.next_q)
-            })?;
-            let w = v3(&cp.next_w);
-            if !w.iter().all(|x| x.is_finite()) {
-                return Err(format!("checkpoint next_w {:?} is not finite", cp.next_w));
-            }
-            Some((r, w))
-        } else {
-            None
-        };
-        d.a_cmd = v3(&cp.a_cmd);
-        d.pending = bit(4).then_some(cp.pending);
         d.dyn_reported = bit(5);
         d.last_acm = bit(6).then_some(cp.last_acm);
         d.last_vectors = bit(7).then_some(cp.last_vectors);
@@ -1480,15 +1761,47 @@ impl Detection {
             d.ivp_track = Some(*t);
         }
         d.ivp_anchor = cp.ivp_anchor;
-        cp.route
-            .validate()
-            .map_err(|e| format!("checkpoint route: {e}"))?;
-        d.route = cp.route;
-        d.away_s = cp.away_s;
         d.seq = cp.seq;
         d.results_applied = cp.results_applied;
         d.fallbacks = cp.fallbacks;
         d.last_epoch = Some(cp.header.epoch);
         Ok(d)
     }
+}
+
+/// The engagement state of a checkpoint ([`Detection::restore`]), its route already validated.
+fn restore_engagement(cp: &ipc_types::DetectCheckpoint, mode: Mode) -> Result<Engagement, String> {
+    let bit = |b: u32| cp.flags & (1 << b) != 0;
+    let (engaged, fallback, has_next, pending, coasting) = (bit(0), bit(1), bit(3), bit(4), bit(9));
+    if !engaged {
+        let idle = mode == Mode::Pass
+            && !(fallback || has_next || pending || coasting)
+            && cp.a_cmd == [0.0; 3]
+            && cp.away_s == 0.0
+            && cp.route == Route::default();
+        return if idle {
+            Ok(Engagement::Idle)
+        } else {
+            Err("checkpoint not engaged, with an engagement's state".to_string())
+        };
+    }
+    if mode == Mode::Pass || !has_next {
+        return Err("checkpoint engaged in PASS or without a predicted state".to_string());
+    }
+    // exactly as checkpointed: renormalising moves the last bit of some quaternions
+    let r = cmt_math::rot_exact(&cp.next_q)
+        .ok_or_else(|| format!("checkpoint next_q {:?} is not a unit quaternion", cp.next_q))?;
+    let w = v3(&cp.next_w);
+    if !w.iter().all(|x| x.is_finite()) {
+        return Err(format!("checkpoint next_w {:?} is not finite", cp.next_w));
+    }
+    Ok(Engagement::Engaged(Engaged {
+        mode,
+        next: (r, w),
+        a_cmd: v3(&cp.a_cmd),
+        pending: pending.then_some(cp.pending),
+        drive: Drive::from_bits(fallback, coasting),
+        away_s: cp.away_s,
+        route: cp.route,
+    }))
 }

@@ -144,6 +144,41 @@ fn corrupt_checkpoint_is_refused() {
     assert!(Detection::restore(&cp, acm.at(0).state).is_err());
 }
 
+/// The engagement state of a checkpoint must be one a detection can be in: engaged (flag bit 0) with
+/// a predicted state (bit 3) and a mode other than PASS, or not engaged with none of the engagement's
+/// fields set.
+#[test]
+fn an_impossible_engagement_state_is_refused() {
+    let (world, acm, mut a) = setup();
+    let mut pa = None;
+    drive(&mut a, &world, &acm, 0..100, &mut pa);
+    assert!(!a.engaged());
+    let idle = a.checkpoint();
+    assert!(Detection::restore(&idle, acm.at(0).state).is_ok());
+    let mut cp = idle;
+    cp.mode = 1;
+    assert!(Detection::restore(&cp, acm.at(0).state).is_err());
+    let mut cp = idle;
+    cp.flags |= 1 << 4;
+    assert!(Detection::restore(&cp, acm.at(0).state).is_err());
+    let mut cp = idle;
+    cp.away_s = 2.0;
+    assert!(Detection::restore(&cp, acm.at(0).state).is_err());
+    drive(&mut a, &world, &acm, 100..8 * 90, &mut pa);
+    assert!(a.engaged());
+    let engaged = a.checkpoint();
+    assert!(Detection::restore(&engaged, acm.at(0).state).is_ok());
+    let mut cp = engaged;
+    cp.flags &= !(1 << 3);
+    assert!(Detection::restore(&cp, acm.at(0).state).is_err());
+    let mut cp = engaged;
+    cp.mode = 0;
+    assert!(Detection::restore(&cp, acm.at(0).state).is_err());
+    let mut cp = engaged;
+    cp.flags &= !1;
+    assert!(Detection::restore(&cp, acm.at(0).state).is_err());
+}
+
 /// Two overlapping hard cones on one body vector across ACM's slew (138° about z at 0.5°/s, then a
 /// hold): the goal lies beyond the union, and CMT follows a waypoint of its route round it. Detection
 /// checkpointed there and restored continues with the same route and the same commands; avoidance itself
