@@ -17,7 +17,7 @@
 //! ([`follow`]) travel in the request and come back in the result, so a restarted avoidance process
 //! continues seamlessly, on the same route.
 
-pub use crate::escape::{accumulate, Active, Ctx, PathState};
+pub use crate::escape::{accumulate, Active, PathState, Scene};
 
 use crate::escape::{escape_accel, near_distance};
 use crate::geom::{Eval, Geo};
@@ -34,14 +34,14 @@ use ipc_types::{
     AVOID_PERIOD_S, MAX_CONSTRAINTS,
 };
 
-impl Ctx {
-    /// Judge an acceleration by propagation ([design]): hold it over one avoidance cycle at 125 ms steps
-    /// and score what comes of it. The hard score is the least of the hard cones' distance beyond
+impl Scene {
+    /// The scores of holding acceleration `a` over one avoidance cycle from `start` ([design]),
+    /// propagated at 125 ms steps. The hard score is the least of the hard cones' distance beyond
     /// `keep_margin` over the cycle and, at its end, the slack of the escape that would then be commanded
-    /// ([`Ctx::escape_plan`]) beyond `keep_margin`, rad. The timed score is the least, over the timed
+    /// ([`Scene::escape_plan`]) beyond `keep_margin`, rad. The timed score is the least, over the timed
     /// cones, of the time left in their accumulators during the cycle and, at its end, the time left
     /// after leaving (or not entering) them by the escape of [`exit_time`] and `timed_margin_s`, s.
-    pub fn judge(&self, start: &PathState, a: &Vec3) -> Judged {
+    pub fn score_cycle(&self, start: &PathState, a: &Vec3) -> CycleScore {
         let mut s = *start;
         let mut hard = f64::INFINITY;
         let mut timed = f64::INFINITY;
@@ -63,12 +63,12 @@ impl Ctx {
             let spare = c.max_time - s.tacc[c.idx] - self.p.timed_margin_s;
             timed = timed.min(spare - self.exit_time(c, &e, &s));
         }
-        Judged { hard, timed }
+        CycleScore { hard, timed }
     }
 
     /// The escape, chosen by propagation ([design]), the first of: the joint escape of
-    /// [`Ctx::escape_plan`] when its cycle and [`Ctx::escape_rollout`] from its end pass
-    /// ([`Ctx::verdict`]) and its timed score is met; the rollout's own first command from `s`
+    /// [`Scene::escape_plan`] when its cycle and [`Scene::escape_rollout`] from its end pass
+    /// ([`Scene::rollout_kept`]) and its timed score is met; the rollout's own first command from `s`
     /// (the joint escape over the timed cones it is in or closes on, [`escape_accel`]) when that
     /// command's cycle keeps the hard cones and the rollout passes — judged from `s` when it runs
     /// there, else from the cycle's end; otherwise the best of a wider set of accelerations on the
@@ -76,19 +76,19 @@ impl Ctx {
     /// cones included), the pairwise sums of the [`ESCAPE_PAIRS`] nearest axes, each axis with the
     /// brake, the push along the rate (through a timed cone rather than back), coasting, sliding along
     /// the nearest edges (each one's circulation vector, alone and with another near escape axis), and
-    /// the caller's `tried` candidates (at most 3 + 2·10 + 6 + 32 + 5 = 66) — ranked by [`Judged::rank`] (hard cones first,
-    /// timed cones next, then the hard margin) and verified by rollout ([`Ctx::verdict`]): of the
+    /// the caller's `tried` candidates (at most 3 + 2·10 + 6 + 32 + 5 = 66) — ranked by [`CycleScore::rank`] (hard cones first,
+    /// timed cones next, then the hard margin) and verified by rollout ([`Scene::rollout_kept`]): of the
     /// [`ROLLOUT_VERIFIED`] best ranked the first whose rollout keeps every cone, else the joint escape
     /// if its rollout does, else of those the first whose rollout keeps the hard cones, else the joint
     /// escape if its rollout does, else the best ranked. So the choice's rollout never keeps less than
-    /// the joint escape's. [`Ctx::judge`]'s closed-form estimates see one cone at a
+    /// the joint escape's. [`Scene::score_cycle`]'s closed-form estimates see one cone at a
     /// time; where the rollout and they disagree the rollout is right more often (campaign case
     /// 4137: the joint escape judged feasible with its rollout entering hard cone K4, which the
     /// command then did by 2.1 mrad).
     fn escape_search(&self, s: &PathState, extra: &[usize], tried: &[Vec3]) -> Vec3 {
         let base = escape_accel(self, s, extra);
-        let j0 = self.judge(s, &base);
-        let v0 = self.verdict(s, &base);
+        let j0 = self.score_cycle(s, &base);
+        let v0 = self.rollout_kept(s, &base);
         if j0.timed >= 0.0 && v0.0 {
             return base;
         }
@@ -168,10 +168,10 @@ impl Ctx {
         for a in tried {
             let _ = cands.push(*a);
         }
-        let mut judged: HVec<(Vec3, Judged), 81> = HVec::new();
+        let mut judged: HVec<(Vec3, CycleScore), 81> = HVec::new();
         let _ = judged.push((base, j0));
         for a in &cands {
-            let _ = judged.push((*a, self.judge(s, a)));
+            let _ = judged.push((*a, self.score_cycle(s, a)));
         }
         // best rank first (stable: the earlier candidate wins a tie)
         judged.sort_by(|x, y| {
@@ -184,7 +184,11 @@ impl Ctx {
         // the joint escape if its rollout does; the best ranked
         let mut hard_kept = None;
         for (a, _) in judged.iter().take(ROLLOUT_VERIFIED) {
-            let v = if *a == base { v0 } else { self.verdict(s, a) };
+            let v = if *a == base {
+                v0
+            } else {
+                self.rollout_kept(s, a)
+            };
             if v.0 {
                 return *a;
             }
@@ -199,10 +203,10 @@ impl Ctx {
     }
 
     /// Does holding `a` over one avoidance cycle from `start` keep every hard cone `keep_margin` away,
-    /// and does the escape of [`Ctx::escape_rollout`] started at the cycle's end keep the cones? Told
+    /// and does the escape of [`Scene::escape_rollout`] started at the cycle's end keep the cones? Told
     /// apart: (every cone kept, every hard cone kept) — the rollout goes on past a timed overrun to see
     /// whether the hard cones are kept.
-    fn verdict(&self, start: &PathState, a: &Vec3) -> (bool, bool) {
+    fn rollout_kept(&self, start: &PathState, a: &Vec3) -> (bool, bool) {
         let Some(s) = self.hold_cycle(start, a) else {
             return (false, false);
         };
@@ -219,7 +223,7 @@ impl Ctx {
             if self
                 .active
                 .iter()
-                .any(|c| !c.timed && !self.ok(c, &s, false))
+                .any(|c| !c.timed && !self.keeps(c, &s, false))
             {
                 return None;
             }
@@ -227,15 +231,18 @@ impl Ctx {
         Some(s)
     }
 
-    /// Propagate a candidate acceleration over one avoidance cycle and check it (module docs).
-    /// Returns the index (in `active`) of the first constraint that fails.
-    fn check(&self, start: &PathState, a: &Vec3) -> Result<PathState, usize> {
+    /// Verify a Clear or Circulate candidate (the safety structure of the module docs): held over one
+    /// avoidance cycle at 125 ms steps, every sample keeps every constraint ([`Scene::keeps`]), no
+    /// constraint is imminent at the cycle's end, and the escape rollout from there keeps the cones with
+    /// [`ACCEPT_MARGIN`] of each timed budget to spare. Returns the state at the cycle's end, or the
+    /// index (in `active`) of the first constraint that fails.
+    fn verify_candidate(&self, start: &PathState, a: &Vec3) -> Result<PathState, usize> {
         let mut s = *start;
         for k in 0..AVOID_PERIOD_CYCLES {
             s = self.step(&s, a);
             let end = k + 1 == AVOID_PERIOD_CYCLES;
             for (j, c) in self.active.iter().enumerate() {
-                if !self.ok(c, &s, end) {
+                if !self.keeps(c, &s, end) {
                     return Err(j);
                 }
             }
@@ -251,25 +258,25 @@ impl Ctx {
 }
 
 /// Share of each timed cone's limit the escape rollout from a Clear or Circulate candidate's end must
-/// leave unused for the candidate to be accepted (see `Ctx::check`).
+/// leave unused for the candidate to be accepted (see `Scene::verify_candidate`).
 pub const ACCEPT_MARGIN: f64 = 0.1;
 
-/// How many of the best ranked candidates of [`Ctx::escape_search`]'s wide search are verified by
-/// [`Ctx::verdict`], best first.
+/// How many of the best ranked candidates of [`Scene::escape_search`]'s wide search are verified by
+/// [`Scene::rollout_kept`], best first.
 pub const ROLLOUT_VERIFIED: usize = 6;
 
-/// How many of the nearest constraints' escape axes are also tried in pairs by [`Ctx::escape_search`].
+/// How many of the nearest constraints' escape axes are also tried in pairs by [`Scene::escape_search`].
 pub const ESCAPE_PAIRS: usize = 4;
 
-/// What [`Ctx::judge`] found of a candidate: the hard score (rad) and the timed score (s); each is
+/// What [`Scene::score_cycle`] found of a candidate: the hard score (rad) and the timed score (s); each is
 /// met when it is not negative.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Judged {
+pub struct CycleScore {
     pub hard: f64,
     pub timed: f64,
 }
 
-impl Judged {
+impl CycleScore {
     pub fn feasible(&self) -> bool {
         self.hard >= 0.0 && self.timed >= 0.0
     }
@@ -418,7 +425,7 @@ fn orientation(geo: &Geo, e: &Eval, r: &Rot, goal: &Rot, tau: f64) -> i32 {
 /// head-on in a cusp of the union and hold it there, 1 mrad from both edges at almost no rate
 /// (`a_cone_joining_a_latched_one_on_the_same_body_vector_takes_its_orientation`).
 /// `e` is `a` evaluated at `s`.
-fn joined(ctx: &Ctx, a: &Active, e: &Eval, b: &Active, s: &PathState) -> bool {
+fn joined(ctx: &Scene, a: &Active, e: &Eval, b: &Active, s: &PathState) -> bool {
     if a.idx == b.idx || (a.geo.b - b.geo.b).norm() > 1e-12 {
         return false;
     }
@@ -499,7 +506,7 @@ pub fn avoid(req: &AvoidRequest, seq: u64) -> AvoidResult {
 /// path imminent for it, or CMT's state within its near distance. Nearest first: a cone joined to one
 /// latched already (or earlier in this loop) takes its orientation ([`joined`]), the others that of the
 /// way toward `goal`.
-fn latch(ctx: &Ctx, start: &PathState, goal: &Rot, lat: &mut [i32; MAX_CONSTRAINTS]) {
+fn latch(ctx: &Scene, start: &PathState, goal: &Rot, lat: &mut [i32; MAX_CONSTRAINTS]) {
     let mut now: HVec<(f64, usize, Eval), MAX_CONSTRAINTS> = HVec::new();
     for (j, c) in ctx.active.iter().enumerate() {
         if lat[c.idx] == 0 {
@@ -523,8 +530,8 @@ fn latch(ctx: &Ctx, start: &PathState, goal: &Rot, lat: &mut [i32; MAX_CONSTRAIN
 }
 
 /// Plan one cycle; `None` if the request is unusable.
-pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
-    let mut ctx = Ctx::from_request(req)?;
+pub fn plan(req: &AvoidRequest) -> Option<(Plan, Scene, PathState)> {
+    let mut ctx = Scene::from_request(req)?;
     // CMT state at the apply time, predicted with the acceleration in force (SPEC §5.1)
     let mut tacc = [0.0; MAX_CONSTRAINTS];
     for (i, t) in tacc.iter_mut().enumerate() {
@@ -580,7 +587,7 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
         // Clear: the approach law, if the direct path to the goal is free of nearby cones and the cycle
         // checks out
         let a_clear = accel_command(&w_p, &start.w, dt, &ctx.accel);
-        if arc_free(&ctx, &start, &target) && ctx.check(&start, &a_clear).is_ok() {
+        if arc_free(&ctx, &start, &target) && ctx.verify_candidate(&start, &a_clear).is_ok() {
             return Some((mk(Mode::Clear, a_clear), ctx, start));
         }
         // Circulate: follow the flow field at decreasing speeds, then a pure brake
@@ -591,7 +598,7 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
         for f in [1.0, 0.5, 0.25, 0.0] {
             let w_c = flow_rate(&ctx, &start, &target, speed * f, f > 0.0);
             let a = accel_command(&w_c, &start.w, dt, &ctx.accel);
-            match ctx.check(&start, &a) {
+            match ctx.verify_candidate(&start, &a) {
                 Ok(_) => return Some((mk(Mode::Circulate, a), ctx, start)),
                 Err(j) => last_fail = Some(j),
             }
@@ -610,7 +617,7 @@ pub fn plan(req: &AvoidRequest) -> Option<(Plan, Ctx, PathState)> {
 /// are those toward that target, fresh each cycle, instead of the latches (latched toward wherever the
 /// goal was at first imminence, they can send Circulate round a cone the other way).
 fn follow_route(
-    ctx: &mut Ctx,
+    ctx: &mut Scene,
     req: &AvoidRequest,
     start: &PathState,
     goal: &Goal,
@@ -632,7 +639,7 @@ fn follow_route(
 }
 
 /// Is the eigen-axis arc from the state to the goal free of the cones near the state?
-fn arc_free(ctx: &Ctx, s: &PathState, goal: &Goal) -> bool {
+fn arc_free(ctx: &Scene, s: &PathState, goal: &Goal) -> bool {
     let e = error_rot(&s.r, &goal.r);
     let phi = e.angle();
     if phi < 1e-9 {
@@ -662,7 +669,7 @@ fn arc_free(ctx: &Ctx, s: &PathState, goal: &Goal) -> bool {
 /// by its orientation and weighted by the inverse square of the distance from its cone edge, at `speed`;
 /// plus (design) a radial term that holds the dominant cone at the follow distance, and pushes out of any
 /// cone closer than that. With `tangential == false` only the radial term (a brake toward the edge).
-fn flow_rate(ctx: &Ctx, s: &PathState, goal: &Goal, speed: f64, tangential: bool) -> Vec3 {
+fn flow_rate(ctx: &Scene, s: &PathState, goal: &Goal, speed: f64, tangential: bool) -> Vec3 {
     let mut flow = Vec3::zeros();
     let mut best: Option<(f64, Eval, usize)> = None;
     let mut radial = Vec3::zeros();

@@ -27,7 +27,7 @@
 //! while engaged — the mode, CMT's own state, the acceleration in force and what sets it (coast,
 //! result or fallback), the result pending, the DROP/KEEP timer and the route.
 
-use crate::escape::{accumulate, near_distance_at, Active, Ctx, PathState};
+use crate::escape::{accumulate, near_distance_at, Active, PathState, Scene};
 use crate::geom::{exit_time, Eval, Geo};
 use crate::table::{set_param, validate_ellipsoids, Constraint, Slot, Table, TableError};
 use cmt_math::{
@@ -1226,7 +1226,7 @@ impl Detection {
             a: arr(&e.a_cmd),
         };
         let req = self.request(e, k, &out, acm, vectors, false);
-        let Some(ctx) = Ctx::from_request(&req) else {
+        let Some(ctx) = Scene::from_request(&req) else {
             return Vec3::zeros();
         };
         let s = PathState {
@@ -1252,8 +1252,8 @@ impl Detection {
     }
 
     /// The hard AVOID cones (bit i: slot i) whose imminence only shows jointly ([design]): at the end of
-    /// ACM's 4 s path, the joint escape of [`Ctx::escape_plan`] over the near hard cones would not stop
-    /// outside all of them with the keep and follow margins to spare ([`Ctx::jointly_unsaved`]).
+    /// ACM's 4 s path, the joint escape of [`Scene::escape_plan`] over the near hard cones would not stop
+    /// outside all of them with the keep and follow margins to spare ([`Scene::jointly_unsaved`]).
     /// The per-cone test (stopping distance along each cone's own escape axis) misses a body vector
     /// heading for the narrow gap between two cones, where stopping short of one pushes it into the
     /// other (the finding `case-005857` of `fixed_campaign_findings_hold`: a 2.3 mrad gap).
@@ -1271,7 +1271,7 @@ impl Detection {
         if active.len() < 2 {
             return 0;
         }
-        let ctx = Ctx::new(active, rate, accel, self.params);
+        let ctx = Scene::new(active, rate, accel, self.params);
         let s = PathState {
             r,
             w,
@@ -1285,7 +1285,7 @@ impl Detection {
     }
 
     /// The AVOID cones (bit i: slot i) an escape started at the end of ACM's 4 s path would not keep
-    /// ([design]): avoidance's escape of [`Ctx::escape_rollout`] is followed from ACM's state there (over
+    /// ([design]): avoidance's escape of [`Scene::escape_rollout`] is followed from ACM's state there (over
     /// every AVOID cone, with the accumulators predicted on ACM's path as of the previous cycle) and
     /// the cone it fails — a hard cone entered, a timed cone overrun — is imminent. It runs when that
     /// state is inside a timed cone or closing on one within its near distance, or closing on a hard
@@ -1342,7 +1342,7 @@ impl Detection {
                 ..Active::hard(i, geo)
             });
         }
-        let ctx = Ctx::new(active, rate, accel, self.params);
+        let ctx = Scene::new(active, rate, accel, self.params);
         let s = PathState { r, w, tau, tacc };
         match ctx.escape_rollout(&s, 0.0) {
             Some(j) => 1 << ctx.active[j].idx,

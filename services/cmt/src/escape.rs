@@ -1,5 +1,5 @@
 //! The escape geometry detection and avoidance share (SPEC §5.3): the AVOID cones resolved for one
-//! computation ([`Ctx`]), a predicted path's state ([`PathState`]) stepped at 125 ms with the timed
+//! computation ([`Scene`]), a predicted path's state ([`PathState`]) stepped at 125 ms with the timed
 //! accumulators, the joint escape over the near hard cones and the escape rollout that verifies it,
 //! the exit-time estimates of timed cones (straight, or sliding along the hard cones that block the
 //! straight exit), and detection's fallback escape.
@@ -28,8 +28,9 @@ pub struct Active {
     pub orientation: i32,
 }
 
-/// Everything fixed for one computation.
-pub struct Ctx {
+/// The scene of one computation, fixed throughout it: the AVOID cones whose vectors IVP knows,
+/// resolved ([`Active`]), the active rate and acceleration ellipsoids, and the parameters.
+pub struct Scene {
     pub active: HVec<Active, MAX_CONSTRAINTS>,
     pub rate: Ellipsoid,
     pub accel: Ellipsoid,
@@ -61,15 +62,15 @@ impl Active {
     }
 }
 
-impl Ctx {
+impl Scene {
     /// A context of resolved constraints and the active ellipsoids.
     pub fn new(
         active: HVec<Active, MAX_CONSTRAINTS>,
         rate: Ellipsoid,
         accel: Ellipsoid,
         p: CmtParams,
-    ) -> Ctx {
-        Ctx {
+    ) -> Scene {
+        Scene {
             active,
             alpha_min: accel.min_axis(),
             rate,
@@ -80,7 +81,7 @@ impl Ctx {
 
     /// Resolve the request: AVOID constraints whose vectors IVP knows. Returns `None` when the request
     /// is unusable (its limits are not valid ellipsoids).
-    pub fn from_request(req: &AvoidRequest) -> Option<Ctx> {
+    pub fn from_request(req: &AvoidRequest) -> Option<Scene> {
         let set = req.limits.active_set();
         if !set
             .rate
@@ -121,7 +122,7 @@ impl Ctx {
                 orientation: rt.orientation.signum(),
             });
         }
-        Some(Ctx::new(active, rate, accel, req.params))
+        Some(Scene::new(active, rate, accel, req.params))
     }
 
     /// One 125 ms step of the commanded path, with the timed accumulators (SPEC §4.2 rule applied to the
@@ -130,7 +131,7 @@ impl Ctx {
         self.step_by(s, a, DETECT_PERIOD_S)
     }
 
-    /// [`Ctx::step`] with a step of `dt` seconds (the escape rollout's coarser steps).
+    /// [`Scene::step`] with a step of `dt` seconds (the escape rollout's coarser steps).
     fn step_by(&self, s: &PathState, a: &Vec3, dt: f64) -> PathState {
         let mut tacc = s.tacc;
         for c in &self.active {
@@ -148,10 +149,10 @@ impl Ctx {
         }
     }
 
-    /// Is the state safe for constraint `c`? Hard cones: at least `keep_margin` outside (the stopping
-    /// requirement is judged jointly for all cones by [`Ctx::escape_plan`]). Timed cones: the accumulator
+    /// Does state `s` keep constraint `c`? Hard cones: at least `keep_margin` outside (the stopping
+    /// requirement is judged jointly for all cones by [`Scene::escape_plan`]). Timed cones: the accumulator
     /// within its limit and, at `end`, an escape started here leaves in the time that remains.
-    pub(crate) fn ok(&self, c: &Active, s: &PathState, end: bool) -> bool {
+    pub(crate) fn keeps(&self, c: &Active, s: &PathState, end: bool) -> bool {
         if !c.timed {
             return c.geo.theta(&s.r, s.tau) >= c.geo.half_angle + self.p.keep_margin;
         }
@@ -223,7 +224,7 @@ impl Ctx {
             let worst = near
                 .iter()
                 .filter(|n| n.2)
-                .map(|(e, d, _)| slack(e, *d, a))
+                .map(|(e, d, _)| stopping_slack(e, *d, a))
                 .fold(f64::INFINITY, f64::min);
             let key = if timed {
                 let gain = near
@@ -271,7 +272,7 @@ impl Ctx {
     }
 
     /// The share of timed cone `c`'s exit axis λ left once the components that close on near hard
-    /// cones are projected out (see [`Ctx::exit_time`]); 1 outside the cone.
+    /// cones are projected out (see [`Scene::exit_time`]); 1 outside the cone.
     pub(crate) fn exit_share(&self, c: &Active, e: &Eval, s: &PathState) -> f64 {
         // only once inside: outside, the deceleration that keeps the body vector out brakes a motion
         // away from whatever lies behind it
@@ -329,7 +330,7 @@ impl Ctx {
     }
 
     /// Length of the slide path out of timed cone `c` from `s` whose first step is `u0`, rad (see
-    /// [`Ctx::slide_exit_time`]); `None` when it does not leave within [`SLIDE_MAX_STEPS`].
+    /// [`Scene::slide_exit_time`]); `None` when it does not leave within [`SLIDE_MAX_STEPS`].
     fn slide_length(&self, c: &Active, s: &PathState, u0: Vec3) -> Option<f64> {
         let mut r = s.r;
         let mut u = u0;
@@ -360,7 +361,7 @@ impl Ctx {
     }
 
     /// One step's direction of the slide out of timed cone `c` at attitude `r` (see
-    /// [`Ctx::slide_exit_time`]): along what is left of the exit axis (`None` where less than
+    /// [`Scene::slide_exit_time`]): along what is left of the exit axis (`None` where less than
     /// [`EXIT_BLOCKED`] is), and about the nearest blocking cone's celestial vector; `prev` (the last
     /// step) picks the sense of the latter.
     fn slide_dir(&self, c: &Active, r: &Rot, tau: f64, prev: Option<Vec3>) -> (Option<Vec3>, Vec3) {
@@ -398,12 +399,12 @@ impl Ctx {
     }
 
     /// Constraints in imminent violation at a state (the escape test of SPEC §5.3): timed cones that could
-    /// no longer be left in time, and — when the joint escape of [`Ctx::escape_plan`] would not stop
+    /// no longer be left in time, and — when the joint escape of [`Scene::escape_plan`] would not stop
     /// outside every near hard cone with `keep_margin` to spare — the hard cones it would not save.
     pub(crate) fn imminent(&self, s: &PathState) -> HVec<usize, MAX_CONSTRAINTS> {
         let mut out = HVec::new();
         for (j, c) in self.active.iter().enumerate() {
-            if c.timed && !self.ok(c, s, true) {
+            if c.timed && !self.keeps(c, s, true) {
                 let _ = out.push(j);
             }
         }
@@ -413,7 +414,7 @@ impl Ctx {
         out
     }
 
-    /// The hard cones (indices in `active`) that the joint escape of [`Ctx::escape_plan`] from `s`
+    /// The hard cones (indices in `active`) that the joint escape of [`Scene::escape_plan`] from `s`
     /// would not stop outside with `margin` to spare; empty when its worst slack meets `margin`.
     pub fn jointly_unsaved(&self, s: &PathState, margin: f64) -> HVec<usize, MAX_CONSTRAINTS> {
         let mut out = HVec::new();
@@ -427,15 +428,15 @@ impl Ctx {
             // only the cones the escape was planned for: a far cone the escape does not decelerate
             // has no stopping point (slack −∞) without being at risk, and naming it would make the
             // fallback escape plan for it instead of the near cone that is
-            if planned & (1 << j) != 0 && slack(&c.e, c.d, &a) < margin {
+            if planned & (1 << j) != 0 && stopping_slack(&c.e, c.d, &a) < margin {
                 let _ = out.push(j);
             }
         }
         out
     }
 
-    /// What keeps [`Ctx::escape_rollout`] going at `p`: `None` when no cone is closed on (within its
-    /// near distance, or within reach while crowded: [`Ctx::crowded_reach`]) and no timed cone is
+    /// What keeps [`Scene::escape_rollout`] going at `p`: `None` when no cone is closed on (within its
+    /// near distance, or within reach while crowded: [`Scene::crowded_reach`]) and no timed cone is
     /// occupied; otherwise the timed cones (indices in `active`) its escape is planned for — those
     /// occupied or closed on.
     pub(crate) fn rollout_set(&self, p: &PathState) -> Option<HVec<usize, MAX_CONSTRAINTS>> {
@@ -443,7 +444,7 @@ impl Ctx {
         let mut busy = false;
         // cones closed on within reach with another about count as closed on (see crowded_reach)
         let at = self.cones_at(p);
-        let crowded = self.crowded(&at, &p.w);
+        let crowded = self.crowded_closing(&at, &p.w);
         for (j, (c, a)) in self.active.iter().zip(&at).enumerate() {
             let d = a.d;
             let closing = a.e.closing > 0.0 && (d < a.dn || crowded & (1 << j) != 0);
@@ -456,9 +457,9 @@ impl Ctx {
     }
 
     /// Verify by propagation that an escape started at `s` works ([design]): the joint escape of
-    /// [`Ctx::escape_plan`] (over the hard cones it plans for and the timed cones the body vector is in
+    /// [`Scene::escape_plan`] (over the hard cones it plans for and the timed cones the body vector is in
     /// or closed on) is re-planned every avoidance cycle and held in between, stepped at
-    /// [`ROLLOUT_DT`], until no cone is closed on and no timed cone is occupied ([`Ctx::rollout_set`]),
+    /// [`ROLLOUT_DT`], until no cone is closed on and no timed cone is occupied ([`Scene::rollout_set`]),
     /// for at most [`ROLLOUT_HORIZON_S`]. Returns the index (in
     /// `active`) of the first constraint it fails: a hard cone entered (closer than `keep_margin`), or a
     /// timed cone whose accumulator passes its limit less the share `spare` of it and `timed_margin_s`.
@@ -467,7 +468,7 @@ impl Ctx {
         timed.or(hard)
     }
 
-    /// The escape rollout of [`Ctx::escape_rollout`]: the first timed cone it overruns and the first
+    /// The escape rollout of [`Scene::escape_rollout`]: the first timed cone it overruns and the first
     /// hard cone it enters (indices in `active`). It stops at a hard cone, and at a timed cone too
     /// with `stop_at_timed`; without, it goes on to see whether the hard cones are kept.
     pub(crate) fn rollout_run(
@@ -509,29 +510,29 @@ impl Ctx {
 }
 
 /// Below this fraction of the exit deceleration left by near hard cones, a timed cone's exit counts as
-/// blocked (see `Ctx::exit_time`).
+/// blocked (see `Scene::exit_time`).
 pub const EXIT_BLOCKED: f64 = 0.1;
 
-/// Step of the slide path of [`Ctx::slide_exit_time`], rad.
+/// Step of the slide path of [`Scene::slide_exit_time`], rad.
 pub const SLIDE_STEP: f64 = 0.01;
 
-/// Longest slide path [`Ctx::slide_exit_time`] follows, in steps (1.5 rad).
+/// Longest slide path [`Scene::slide_exit_time`] follows, in steps (1.5 rad).
 pub const SLIDE_MAX_STEPS: usize = 150;
 
 /// A hard cone within this distance of its keep margin shapes the slide path, rad.
 pub const SLIDE_NEAR: f64 = 0.01;
 
-/// Step of [`Ctx::escape_rollout`], s.
+/// Step of [`Scene::escape_rollout`], s.
 pub const ROLLOUT_DT: f64 = 1.0;
 
-/// Longest escape [`Ctx::escape_rollout`] follows, s.
+/// Longest escape [`Scene::escape_rollout`] follows, s.
 pub const ROLLOUT_HORIZON_S: f64 = 150.0;
 
 /// Distance left beyond the stopping point of a hard cone under escape acceleration `a`, rad: the
 /// deceleration along λ is `a·λ`, reduced by [`crate::geom::DECEL_SAFETY`] and the adverse curvature
 /// terms of [`Eval::adverse_curvature`]. A closing cone that `a` does not decelerate has no stopping point (−∞); a receding one keeps
 /// its distance, less the drift one cycle of acceleration toward it could cause.
-fn slack(e: &Eval, d: f64, a: &Vec3) -> f64 {
+fn stopping_slack(e: &Eval, d: f64, a: &Vec3) -> f64 {
     let along = a.dot(&e.lambda);
     let dec = along * crate::geom::DECEL_SAFETY + e.adverse_curvature();
     if e.closing <= 0.0 {
@@ -561,7 +562,7 @@ pub fn accumulate(t: f64, inside: bool, decay: f64, dt: f64) -> f64 {
 
 /// How close to a cone edge a constraint starts to shape the path: the stopping distance at the current
 /// closing rate, plus two cycles of travel at the current rate, plus a few follow margins.
-pub(crate) fn near_distance(ctx: &Ctx, e: &Eval, w: &Vec3) -> f64 {
+pub(crate) fn near_distance(ctx: &Scene, e: &Eval, w: &Vec3) -> f64 {
     near_distance_at(ctx.alpha_min, ctx.p.follow_margin, e, w)
 }
 
@@ -578,7 +579,7 @@ pub(crate) struct ConeAt {
     pub dn: f64,
 }
 
-impl Ctx {
+impl Scene {
     /// Every active cone evaluated at `s`, in `active` order.
     pub(crate) fn cones_at(&self, s: &PathState) -> HVec<ConeAt, MAX_CONSTRAINTS> {
         self.active
@@ -604,11 +605,12 @@ impl Ctx {
     /// `fixed_campaign_findings_hold`).
     #[cfg(test)]
     pub(crate) fn crowded_reach(&self, s: &PathState) -> u32 {
-        self.crowded(&self.cones_at(s), &s.w)
+        self.crowded_closing(&self.cones_at(s), &s.w)
     }
 
-    /// [`Ctx::crowded_reach`] from the cones evaluated at the state, whose rate is `w`.
-    fn crowded(&self, at: &[ConeAt], w: &Vec3) -> u32 {
+    /// The cones closed on within reach while another is within reach ([`Scene::crowded_reach`]),
+    /// from the cones evaluated at the state, whose rate is `w`.
+    fn crowded_closing(&self, at: &[ConeAt], w: &Vec3) -> u32 {
         let reach = 0.5 * w.norm_squared() / self.alpha_min;
         let (mut within, mut closing) = (0u32, 0u32);
         for (j, c) in at.iter().enumerate() {
@@ -626,16 +628,16 @@ impl Ctx {
         }
     }
 
-    /// The hard cones (bit j: index in `active`) the joint escape of [`Ctx::escape_plan`] plans for at
-    /// `s`: those within their near distance, and those of [`Ctx::crowded_reach`].
+    /// The hard cones (bit j: index in `active`) the joint escape of [`Scene::escape_plan`] plans for at
+    /// `s`: those within their near distance, and those of [`Scene::crowded_reach`].
     #[cfg(test)]
     pub(crate) fn planned_hard(&self, s: &PathState) -> u32 {
         self.planned(&self.cones_at(s), &s.w)
     }
 
-    /// [`Ctx::planned_hard`] from the cones evaluated at the state, whose rate is `w`.
+    /// [`Scene::planned_hard`] from the cones evaluated at the state, whose rate is `w`.
     fn planned(&self, at: &[ConeAt], w: &Vec3) -> u32 {
-        let mut out = self.crowded(at, w);
+        let mut out = self.crowded_closing(at, w);
         for (j, (c, a)) in self.active.iter().zip(at).enumerate() {
             if c.timed {
                 out &= !(1 << j);
@@ -647,9 +649,9 @@ impl Ctx {
     }
 }
 
-/// Escape (SPEC §5.3): the joint escape of [`Ctx::escape_plan`] over the near hard cones and the
+/// Escape (SPEC §5.3): the joint escape of [`Scene::escape_plan`] over the near hard cones and the
 /// constraints `which` (e.g. timed cones that must be left now).
-pub(crate) fn escape_accel(ctx: &Ctx, s: &PathState, which: &[usize]) -> Vec3 {
+pub(crate) fn escape_accel(ctx: &Scene, s: &PathState, which: &[usize]) -> Vec3 {
     let (a, _) = ctx.escape_plan(s, which);
     if a.norm() > 0.0 {
         a
@@ -660,7 +662,7 @@ pub(crate) fn escape_accel(ctx: &Ctx, s: &PathState, which: &[usize]) -> Vec3 {
 
 /// Detection's fallback when a result is missing (see `Detection`): escape if CMT's own state is in
 /// imminent violation, otherwise null the rate as fast as the ellipsoid allows.
-pub(crate) fn fallback_accel(ctx: &Ctx, s: &PathState) -> Vec3 {
+pub(crate) fn fallback_accel(ctx: &Scene, s: &PathState) -> Vec3 {
     let imminent = ctx.imminent(s);
     if !imminent.is_empty() {
         escape_accel(ctx, s, &imminent)

@@ -8,7 +8,7 @@
 //! so the engaged trace comes from a dynamically unrealizable ACM command (rate beyond the RCS ellipsoid).
 //! [`all_candidates_request`] is the worst case for avoidance: every candidate checked and rejected.
 
-use crate::avoid::{avoid, plan, Ctx, PathState};
+use crate::avoid::{avoid, plan, PathState, Scene};
 use crate::geom::exit_time;
 use crate::table::{NameLists, Table};
 use crate::{DetectConfig, DetectInput, DetectOutput, Detection};
@@ -523,10 +523,10 @@ pub fn cases(ns: &[usize]) -> Vec<Case> {
 // ---------------------------------------------------------------------------------------------------
 // Avoidance plan classification.
 
-/// Replica of avoidance's escape test (`Ctx::imminent`, private in avoid.rs): is some constraint
+/// Replica of avoidance's escape test (`Scene::imminent`, crate-private in escape.rs): is some constraint
 /// imminent at state `s`? A timed cone is when it could no longer be left in time; the hard cones are
-/// when the joint escape of `Ctx::escape_plan` would not stop outside them with `keep_margin` to spare.
-pub fn imminent_at(ctx: &Ctx, s: &PathState) -> bool {
+/// when the joint escape of `Scene::escape_plan` would not stop outside them with `keep_margin` to spare.
+pub fn imminent_at(ctx: &Scene, s: &PathState) -> bool {
     let timed = ctx.active.iter().filter(|c| c.timed).any(|c| {
         let spare = c.max_time - s.tacc[c.idx];
         if spare < 0.0 {

@@ -1060,7 +1060,7 @@ fn regression_stopping_distance_includes_rate_about_celestial_vector() {
     assert_eq!(s.engaged, 1);
 }
 
-/// Fixed: with a near cone at risk, `Ctx::imminent` also named a cone 1 rad away (closing, and not
+/// Fixed: with a near cone at risk, `Scene::imminent` also named a cone 1 rad away (closing, and not
 /// decelerated by the escape: slack −∞); the fallback escape was then planned for the far cone (a brake)
 /// and the near one was entered by 4.7 mrad.
 #[test]
@@ -1107,7 +1107,7 @@ fn regression_single_cone_coast_after_engagement() {
 /// Was a known failure: two closing hard cones on different body vectors (K0 on B1, K2 on B2, RCS, ACM
 /// at a constant rate beyond the limits). The joint escape alternated between the weighted-λ direction
 /// and the brake from one cycle to the next, each judged alone by the static slack, and K2 was entered
-/// by 0.09 mrad at t ≈ 192 s. Fixed by judging the escape by propagation (`Ctx::escape_search`).
+/// by 0.09 mrad at t ≈ 192 s. Fixed by judging the escape by propagation (`Scene::escape_search`).
 #[test]
 fn regression_joint_escape_two_bodies() {
     replay(2_391_376_802_751_831_239, Class::ConstRate, None).unwrap();
@@ -1126,7 +1126,7 @@ fn regression_joint_escape_near_filter() {
 /// Circulating around K0 runs into K3 at 5 mrad/s; the weighted escape (dominated by the nearer,
 /// receding K0) does not decelerate K3. With the static choice K3 was entered by 5.8 mrad at t ≈ 257 s;
 /// with the escape judged by propagation by 0.017 mrad; fixed by verifying every accepted candidate's
-/// end state with a propagated escape (`Ctx::escape_rollout`).
+/// end state with a propagated escape (`Scene::escape_rollout`).
 #[test]
 fn regression_joint_escape_one_body() {
     replay(16_117_821_556_387_767_914, Class::OneBody, None).unwrap();

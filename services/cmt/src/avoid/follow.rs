@@ -2,7 +2,7 @@
 //! laws head for, the progress watch (stalls and mode chatter) and what the DROP/KEEP timer may do.
 //! Everything it needs between cycles is in the [`Route`] that travels in the request and the result.
 
-use super::{Ctx, Goal, PathState, ACCEPT_MARGIN};
+use super::{Goal, PathState, Scene, ACCEPT_MARGIN};
 use crate::geom::{time_to_cover, DECEL_SAFETY};
 use crate::route::{self, Budget, Cone, Search, Space};
 use cmt_math::{attitude_angle, quat, rot, Rot};
@@ -76,7 +76,7 @@ fn t_of(epoch: u64) -> f64 {
 }
 
 /// The cones at the state's epoch: every AVOID cone (timed ones too) and the hard ones alone.
-fn spaces(ctx: &Ctx, s: &PathState) -> (Space, Space) {
+fn spaces(ctx: &Scene, s: &PathState) -> (Space, Space) {
     let mut all: HVec<Cone, MAX_CONSTRAINTS> = HVec::new();
     let mut hard: HVec<Cone, MAX_CONSTRAINTS> = HVec::new();
     for c in &ctx.active {
@@ -95,7 +95,7 @@ fn spaces(ctx: &Ctx, s: &PathState) -> (Space, Space) {
 
 /// Fingerprint of the cones planned around: slot, body vector, celestial rate, size and type of each
 /// (the celestial directions themselves move; the legs are re-checked against them every cycle).
-fn fingerprint(ctx: &Ctx) -> u64 {
+fn fingerprint(ctx: &Scene) -> u64 {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
     let mut eat = |x: u64| {
         for k in 0..8 {
@@ -144,7 +144,7 @@ fn still_clear(space: &Space, pts: &[Rot], next: usize, work: &mut u64) -> bool 
 /// This cycle's route: planned, re-planned, advanced or kept (module docs), and the target of the
 /// local laws.
 pub fn update(
-    ctx: &Ctx,
+    ctx: &Scene,
     start: &PathState,
     goal: &Goal,
     prev: &Route,
@@ -435,7 +435,7 @@ fn stalled(r: &mut Route, epoch: u64, moved: f64, reached: f64) -> Option<String
 
 /// What planning needs besides the route it writes.
 struct PlanCx<'a> {
-    ctx: &'a Ctx,
+    ctx: &'a Scene,
     start: &'a PathState,
     goal: &'a Goal,
     all: &'a Space,

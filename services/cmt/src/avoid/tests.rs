@@ -503,7 +503,7 @@ fn goal_iteration_overlapping_cones_takes_the_long_way_not_back_into_the_first()
 }
 
 // ---------------------------------------------------------------------------------------------------
-// escape judged by propagation ([design], `Ctx::judge`, `Ctx::escape_search`)
+// escape judged by propagation ([design], `Scene::score_cycle`, `Scene::escape_search`)
 
 /// RCS ellipsoids of SPEC §3.3, rad/s and rad/s².
 fn rcs() -> (Ellipsoid, Ellipsoid) {
@@ -514,7 +514,7 @@ fn rcs() -> (Ellipsoid, Ellipsoid) {
     )
 }
 
-fn ctx_of(cones: &[(Geo, f64)]) -> Ctx {
+fn ctx_of(cones: &[(Geo, f64)]) -> Scene {
     let (rate, accel) = rcs();
     let mut active = HVec::new();
     for (i, (g, t)) in cones.iter().enumerate() {
@@ -528,7 +528,7 @@ fn ctx_of(cones: &[(Geo, f64)]) -> Ctx {
             orientation: 0,
         });
     }
-    Ctx {
+    Scene {
         active,
         alpha_min: accel.min_axis(),
         rate,
@@ -568,7 +568,7 @@ fn judge_scores_coasting_into_a_hard_cone_short_and_braking_met() {
     // 20 mrad out, closing at 0.6 °/s: coasting crosses the edge within the cycle
     let (g, s, _) = closing_case(0.5, 0.02, 0.6 * std::f64::consts::PI / 180.0);
     let ctx = ctx_of(&[(g, 0.0)]);
-    let coast = ctx.judge(&s, &Vec3::zeros());
+    let coast = ctx.score_cycle(&s, &Vec3::zeros());
     assert!(coast.hard < 0.0, "{coast:?}");
     assert_eq!(coast.timed, f64::INFINITY);
     // the hard score is no better than the last sample's distance beyond keep_margin
@@ -582,10 +582,10 @@ fn judge_scores_coasting_into_a_hard_cone_short_and_braking_met() {
     let (g, s, lambda2) = closing_case(0.5, 0.3, 0.6 * std::f64::consts::PI / 180.0);
     let ctx = ctx_of(&[(g, 0.0)]);
     let a = lambda2 * ctx.accel.max_along(&lambda2);
-    let j = ctx.judge(&s, &a);
+    let j = ctx.score_cycle(&s, &a);
     assert!(j.feasible(), "{j:?}");
     // and it ranks above coasting toward the cone
-    assert!(j.rank() > ctx.judge(&s, &Vec3::zeros()).rank());
+    assert!(j.rank() > ctx.score_cycle(&s, &Vec3::zeros()).rank());
 }
 
 #[test]
@@ -599,13 +599,13 @@ fn judge_timed_score_counts_the_accumulator_and_the_exit() {
     let ctx = ctx_of(&[(g, 40.0)]);
     let mut s = at_rest(Rot::identity(), Vec3::zeros());
     s.tacc[0] = 39.5;
-    let j = ctx.judge(&s, &Vec3::zeros());
+    let j = ctx.score_cycle(&s, &Vec3::zeros());
     assert!(j.timed < 0.0, "{j:?}");
     assert_eq!(j.hard, f64::INFINITY);
     // 1.5 s over at the end of the cycle, less the timed margin and the time it still takes to leave
     assert!(j.timed <= 40.0 - 41.5 - ctx.p.timed_margin_s - 1.0, "{j:?}");
     s.tacc[0] = 0.0;
-    let j = ctx.judge(&s, &Vec3::zeros());
+    let j = ctx.score_cycle(&s, &Vec3::zeros());
     assert!(j.feasible(), "{j:?}");
 }
 
@@ -625,7 +625,7 @@ fn the_escape_leaves_a_timed_cone_the_weighted_escape_axis_ignores() {
     let ctx = ctx_of(&[(hard, 0.0), (timed, 40.0)]);
     let mut s = s;
     s.tacc[1] = 39.0;
-    let axis = ctx.judge(&s, &(lambda * ctx.accel.max_along(&lambda)));
+    let axis = ctx.score_cycle(&s, &(lambda * ctx.accel.max_along(&lambda)));
     assert!(
         axis.timed < 0.0,
         "the axis already keeps the timed cone: {axis:?}"
@@ -634,7 +634,7 @@ fn the_escape_leaves_a_timed_cone_the_weighted_escape_axis_ignores() {
         escape_accel(&ctx, &s, &[1]),
         ctx.escape_search(&s, &[1], &[]),
     ] {
-        let j = ctx.judge(&s, &a);
+        let j = ctx.score_cycle(&s, &a);
         assert!(j.feasible(), "{a:?}: {j:?}");
         assert!(ctx.accel.norm(&a) <= 1.0 + 1e-9);
     }
@@ -678,12 +678,12 @@ proptest! {
         }
         let extra: Vec<usize> = (0..n).filter(|&i| cones[i].1 > 0.0).take(1).collect();
         let base = escape_accel(&ctx, &s, &extra);
-        let jb = ctx.judge(&s, &base);
+        let jb = ctx.score_cycle(&s, &base);
         let chosen = ctx.escape_search(&s, &extra, &[]);
-        let jc = ctx.judge(&s, &chosen);
+        let jc = ctx.score_cycle(&s, &chosen);
         prop_assert!(ctx.accel.norm(&chosen) <= 1.0 + 1e-9, "{:?}", chosen);
         let first = escape_accel(&ctx, &s, &ctx.rollout_set(&s).unwrap_or_default());
-        let (vb, vc) = (ctx.verdict(&s, &base), ctx.verdict(&s, &chosen));
+        let (vb, vc) = (ctx.rollout_kept(&s, &base), ctx.rollout_kept(&s, &chosen));
         if jb.timed >= 0.0 && vb.0 {
             prop_assert_eq!(chosen, base);
         } else if ctx.hold_cycle(&s, &first).is_some_and(|end| {
@@ -818,7 +818,7 @@ fn escape_rollout_follows_a_body_vector_into_a_timed_cone_it_cannot_stop_short_o
 #[test]
 fn a_clear_or_circulate_command_must_leave_the_accept_margin_of_a_timed_cone_unused() {
     // the same pass-through: the smallest budget the escape keeps is refused with the margin that
-    // Ctx::check asks of Clear and Circulate, and a budget ~ 1/(1 − ACCEPT_MARGIN) larger is not
+    // Scene::verify_candidate asks of Clear and Circulate, and a budget ~ 1/(1 − ACCEPT_MARGIN) larger is not
     let d2r = std::f64::consts::PI / 180.0;
     let (g, s, _) = closing_case(0.4, 0.002, 0.3 * d2r);
     let keeps = |t: f64, spare: f64| ctx_of(&[(g, t)]).escape_rollout(&s, spare).is_none();
@@ -883,7 +883,7 @@ fn rwa() -> (Ellipsoid, Ellipsoid) {
 /// (2 mrad out, rotating about the cone's axis) at `v` rad/s with RWA limits (its smallest
 /// acceleration on every axis) toward a second hard cone whose edge is `m` rad from b; the context
 /// and the state.
-fn sliding_into_a_cusp(v: f64, m: f64) -> (Ctx, PathState) {
+fn sliding_into_a_cusp(v: f64, m: f64) -> (Scene, PathState) {
     let (out, az) = (0.3f64, 0.6f64);
     let b = from_z(0.502);
     let a_cone = geo(Vec3::z(), b, 0.5);
