@@ -82,9 +82,9 @@ impl Scene {
     /// if its rollout does, else of those the first whose rollout keeps the hard cones, else the joint
     /// escape if its rollout does, else the best ranked. So the choice's rollout never keeps less than
     /// the joint escape's. [`Scene::score_cycle`]'s closed-form estimates see one cone at a
-    /// time; where the rollout and they disagree the rollout is right more often (campaign case
-    /// 4137: the joint escape judged feasible with its rollout entering hard cone K4, which the
-    /// command then did by 2.1 mrad).
+    /// time; where the rollout and they disagree the rollout is right more often: a joint escape they
+    /// judge feasible can have a rollout that enters a hard cone among several, and then so does the
+    /// command.
     fn escape_search(&self, s: &PathState, extra: &[usize], tried: &[Vec3]) -> Vec3 {
         let base = escape_accel(self, s, extra);
         let j0 = self.score_cycle(s, &base);

@@ -1256,7 +1256,8 @@ impl Detection {
     /// outside all of them with the keep and follow margins to spare ([`Scene::jointly_unsaved`]).
     /// The per-cone test (stopping distance along each cone's own escape axis) misses a body vector
     /// heading for the narrow gap between two cones, where stopping short of one pushes it into the
-    /// other (the finding `case-005857` of `fixed_campaign_findings_hold`: a 2.3 mrad gap).
+    /// other; a gap of a few mrad is enough for that (`fixed_campaign_findings_hold` keeps such a
+    /// geometry).
     fn joint_imminent(
         &self,
         evals: &[ConsEval],
@@ -1491,8 +1492,9 @@ fn route_telemetry(rt: &Route, r: &Rot, tel: &mut DetectTelemetry) {
 /// the first avoidance result (SPEC §5.1), which takes up to [`MERGE_COAST_S`]; ACM's path may be legal
 /// only with ACM's own acceleration (a slew braking beside a cone). So a merge also waits until ACM's
 /// state, coasted that long at its rate (sampled every 0.5 s from now), keeps `margin` from every cone in `hard`,
-/// with the stopping distance at `alpha_min` to spare at its end. Without it, a merge and the next
-/// imminence a few cycles later (ACM's 4 s path grazing the edge) left CMT coasting into the cone.
+/// with the stopping distance at `alpha_min` to spare at its end. A merge without it can be followed a
+/// few cycles later by the next imminence (ACM's 4 s path grazing the edge), and the coast to the
+/// first result would then carry CMT into the cone.
 pub fn coast_clear(hard: &[Geo], acm: &AttitudeState, alpha_min: f64, margin: f64) -> bool {
     let n = (MERGE_COAST_S / COAST_SAMPLE_S) as usize;
     let w = v3(&acm.w);

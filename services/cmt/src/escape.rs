@@ -601,8 +601,8 @@ impl Scene {
     /// longer be shed along one cone's escape axis (that may lead into the other), only against the
     /// motion, so a cone further than its own near distance can already be too close: sliding along one
     /// cone's edge near the rate limit into its cusp with another, the second is beyond its near
-    /// distance yet nearer than the rate takes to stop (the findings `case-001624`, `case-004137` of
-    /// `fixed_campaign_findings_hold`).
+    /// distance yet nearer than the rate takes to stop (`fixed_campaign_findings_hold` keeps such
+    /// geometries).
     #[cfg(test)]
     pub(crate) fn crowded_reach(&self, s: &PathState) -> u32 {
         self.crowded_closing(&self.cones_at(s), &s.w)
