@@ -133,7 +133,7 @@ pub struct Detection {
 /// [`Detection::step`] engages when ACM's command is bad, and the merge of phase 8 returns to `Idle`.
 /// The orientation latches of the constraints the engagement steers round live in the table's runtime
 /// (they travel in every request) and are cleared on the return to `Idle`.
-// inline, not boxed: the 125 ms cycle allocates nothing, and the old loose fields took the same room
+// inline, not boxed: the 125 ms cycle allocates nothing
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 enum Engagement {
@@ -153,6 +153,7 @@ struct Engaged {
     a_cmd: Vec3,
     /// Epoch at which the outstanding avoidance result is due.
     pending: Option<u64>,
+    /// What sets `a_cmd`.
     drive: Drive,
     /// The DROP/KEEP timer of the last result (sent back with every request).
     away_s: f64,
