@@ -2,7 +2,7 @@
 //! laws head for, the progress watch (stalls and mode chatter) and what the DROP/KEEP timer may do.
 //! Everything it needs between cycles is in the [`Route`] that travels in the request and the result.
 
-use super::{Ctx, Goal, PathState, ACCEPT_MARGIN};
+use super::{Goal, PathState, Scene, ACCEPT_MARGIN};
 use crate::geom::{time_to_cover, DECEL_SAFETY};
 use crate::route::{self, Budget, Cone, Search, Space};
 use cmt_math::{attitude_angle, quat, rot, Rot};
@@ -86,7 +86,7 @@ fn bit(idx: usize) -> u32 {
 }
 
 /// Every timed AVOID cone (bits by table slot).
-fn timed_mask(ctx: &Ctx) -> u32 {
+fn timed_mask(ctx: &Scene) -> u32 {
     ctx.active
         .iter()
         .filter(|c| c.timed)
@@ -94,7 +94,7 @@ fn timed_mask(ctx: &Ctx) -> u32 {
 }
 
 /// The timed cones CMT's state is inside.
-fn inside_mask(ctx: &Ctx, s: &PathState) -> u32 {
+fn inside_mask(ctx: &Scene, s: &PathState) -> u32 {
     ctx.active
         .iter()
         .filter(|c| c.timed && c.geo.theta(&s.r, s.tau) < c.geo.half_angle)
@@ -102,7 +102,7 @@ fn inside_mask(ctx: &Ctx, s: &PathState) -> u32 {
 }
 
 /// The cones at the state's epoch: every AVOID cone but the timed ones of `passable`.
-fn around_all_but(ctx: &Ctx, s: &PathState, passable: u32) -> Space {
+fn around_all_but(ctx: &Scene, s: &PathState, passable: u32) -> Space {
     let cones: HVec<Cone, MAX_CONSTRAINTS> = ctx
         .active
         .iter()
@@ -118,7 +118,7 @@ fn around_all_but(ctx: &Ctx, s: &PathState, passable: u32) -> Space {
 
 /// Fingerprint of the cones planned around: slot, body vector, celestial rate, size and type of each
 /// (the celestial directions themselves move; the legs are re-checked against them every cycle).
-fn fingerprint(ctx: &Ctx) -> u64 {
+fn fingerprint(ctx: &Scene) -> u64 {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
     let mut eat = |x: u64| {
         for k in 0..8 {
@@ -179,7 +179,7 @@ fn still_clear(space: &Space, pts: &[Rot], next: usize, work: &mut u64) -> bool 
 /// This cycle's route: planned, re-planned, advanced or kept (module docs), and the target of the
 /// local laws.
 pub fn update(
-    ctx: &Ctx,
+    ctx: &Scene,
     start: &PathState,
     goal: &Goal,
     prev: &Route,
@@ -526,7 +526,7 @@ fn stalled(r: &mut Route, epoch: u64, drift: f64, reached: f64) -> Option<String
 
 /// What planning needs besides the route it writes.
 struct PlanCx<'a> {
-    ctx: &'a Ctx,
+    ctx: &'a Scene,
     start: &'a PathState,
     goal: &'a Goal,
     all: &'a Space,
@@ -844,7 +844,7 @@ mod tests {
         cmt_math::exp_rot(&(Vec3::z() * th))
     }
 
-    fn timed_ctx() -> Ctx {
+    fn timed_ctx() -> Scene {
         let d = std::f64::consts::PI / 180.0;
         let mut active = HVec::new();
         let _ = active.push(Active {
@@ -861,7 +861,7 @@ mod tests {
             acm_imminent: false,
             orientation: 0,
         });
-        Ctx::new(
+        Scene::new(
             active,
             Ellipsoid::new([0.75 * d, 0.75 * d, 1.0 * d]),
             Ellipsoid::new([0.02 * d, 0.02 * d, 0.04 * d]),
