@@ -692,10 +692,7 @@ fn flow_rate(ctx: &Scene, s: &PathState, goal: &Goal, speed: f64, tangential: bo
             ctx.active
                 .iter()
                 .find(|x| x.orientation != 0 && joined(ctx, c, &e, x, s))
-                .map_or_else(
-                    || orientation(&c.geo, &e, &s.r, &goal.r),
-                    |x| x.orientation,
-                )
+                .map_or_else(|| orientation(&c.geo, &e, &s.r, &goal.r), |x| x.orientation)
         } as f64;
         flow += e.circulation(&c.geo.b) * (o * wgt);
         if d < df {
