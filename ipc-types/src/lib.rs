@@ -729,9 +729,9 @@ pub struct Route {
     /// Timed cones the route may pass through, within their remaining time (bit `i`: table slot
     /// `i`); the route's legs keep every other AVOID cone out.
     pub timed_passable: u32,
-    /// Timed cones whose pass failed while this route was followed (avoidance had to escape from
-    /// one it was to pass): later plans keep them out while another route exists.
-    pub timed_refused: u32,
+    /// 1 when planned with the narrow clearance (no route was found with the route clearance); its
+    /// legs are followed and repaired with that clearance.
+    pub narrow: u32,
 }
 
 /// Detection → avoidance: everything one avoidance computation needs (avoidance keeps no state).

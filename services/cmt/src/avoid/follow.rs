@@ -26,6 +26,10 @@ pub const TIMED_SHORTCUT: f64 = 1.3;
 /// keeps a route planned at the limit from being re-planned the next cycle).
 pub const PASS_SHARE: f64 = 0.8;
 
+/// When no route is found at the finest lattice spacing with the route clearance, a search with this
+/// share of it looks for the passages narrower than twice the clearance.
+pub const NARROW_FACTOR: f64 = 0.25;
+
 /// A waypoint this close to the predicted state counts as reached, rad.
 pub const SWITCH_DIST: f64 = 0.005;
 
@@ -93,14 +97,6 @@ fn timed_mask(ctx: &Scene) -> u32 {
         .fold(0, |m, c| m | bit(c.idx))
 }
 
-/// The timed cones CMT's state is inside.
-fn inside_mask(ctx: &Scene, s: &PathState) -> u32 {
-    ctx.active
-        .iter()
-        .filter(|c| c.timed && c.geo.theta(&s.r, s.tau) < c.geo.half_angle)
-        .fold(0, |m, c| m | bit(c.idx))
-}
-
 /// The cones at the state's epoch: every AVOID cone but the timed ones of `passable`.
 fn around_all_but(ctx: &Scene, s: &PathState, passable: u32) -> Space {
     let cones: HVec<Cone, MAX_CONSTRAINTS> = ctx
@@ -138,6 +134,15 @@ fn fingerprint(ctx: &Scene) -> u64 {
     h
 }
 
+/// The clearance a route's legs are followed and repaired with, rad.
+fn clearance_of(r: &Route) -> f64 {
+    if r.narrow != 0 {
+        ROUTE_CLEARANCE * NARROW_FACTOR
+    } else {
+        ROUTE_CLEARANCE
+    }
+}
+
 /// The waypoint attitudes of a route and its goal.
 fn points(r: &Route) -> HVec<Rot, { route::MAX_WAYPOINTS + 1 }> {
     let mut out: HVec<Rot, { route::MAX_WAYPOINTS + 1 }> = r.waypoints[..r.n_waypoints as usize]
@@ -170,10 +175,12 @@ fn tail(pts: &[Rot], from: usize) -> f64 {
 
 /// Do the route's legs from the waypoint followed on still clear the cones (moving celestial vectors,
 /// a goal that moved)?
-fn still_clear(space: &Space, pts: &[Rot], next: usize, work: &mut u64) -> bool {
-    pts.windows(2)
-        .skip(next)
-        .all(|w| space.leg(&w[0], &w[1], ROUTE_CLEARANCE, work))
+fn still_clear(space: &Space, r: &Route, work: &mut u64) -> bool {
+    let c = clearance_of(r);
+    points(r)
+        .windows(2)
+        .skip(r.next as usize)
+        .all(|w| space.leg(&w[0], &w[1], c, work))
 }
 
 /// This cycle's route: planned, re-planned, advanced or kept (module docs), and the target of the
@@ -269,18 +276,11 @@ impl PlanCx<'_> {
         let since_plan = t_of(self.epoch.saturating_sub(prev.planned_epoch));
         match RouteStatus::try_from(prev.status).unwrap_or(RouteStatus::None) {
             RouteStatus::None => Some("avoidance engaged".into()),
-            _ if prev.cones != self.fp => {
-                // table slots may have been reused: what failed before says nothing now
-                r.timed_refused = 0;
-                Some("the constraints changed".into())
-            }
+            _ if prev.cones != self.fp => Some("the constraints changed".into()),
             RouteStatus::Planned => {
-                if let Some(why) = self.pass_failed(prev, r) {
-                    return Some(why);
-                }
                 let space = self.space_of(r);
                 let mut work = 0;
-                if moving && !still_clear(&space, &points(prev), r.next as usize, &mut work) {
+                if moving && !still_clear(&space, prev, &mut work) {
                     Some("the route lost its clearance".into())
                 } else if moved > 0.0 && !self.follow_goal(&space, r, note) {
                     Some("the goal moved off the route".into())
@@ -363,22 +363,6 @@ impl PlanCx<'_> {
         }
     }
 
-    /// Did the pass through a timed cone fail? Avoidance escaped (the last result's mode) while CMT is
-    /// inside a timed cone the route was to pass: the local laws could not cross it within its time,
-    /// whatever the plan's estimate said. That cone is refused (later plans keep it out while another
-    /// route exists) and the route planned afresh.
-    fn pass_failed(&self, prev: &Route, r: &mut Route) -> Option<String> {
-        let failed = prev.timed_passable & inside_mask(self.ctx, self.start);
-        if failed == 0 || prev.last_mode != Mode::Escape.code() {
-            return None;
-        }
-        r.timed_refused |= failed;
-        Some(format!(
-            "avoidance escaped from timed cone {} the route was to pass",
-            self.names_of(failed)
-        ))
-    }
-
     /// Does what is left of a route through timed cones (the legs from CMT's state on, after any
     /// repair) still fit each cone's time left? If not, why it is planned afresh.
     fn pass_overruns(&self, r: &Route) -> Option<String> {
@@ -408,7 +392,7 @@ fn repair(space: &Space, start: &PathState, r: &mut Route, note: &mut String) ->
         .collect();
     if let Some(j) = ahead
         .iter()
-        .position(|p| space.leg(p, &goal, ROUTE_CLEARANCE, &mut work))
+        .position(|p| space.leg(p, &goal, clearance_of(r), &mut work))
     {
         // in sight of the state (j = 0: straight for the goal) or of waypoint next + j − 1
         r.n_waypoints = (next + j) as u32;
@@ -416,7 +400,7 @@ fn repair(space: &Space, start: &PathState, r: &mut Route, note: &mut String) ->
     }
     let from = ahead[ahead.len() - 1];
     let mut budget = Budget::new(PLAN_BUDGET);
-    let Search::Found(f) = route::find(space, None, &from, &goal, ROUTE_CLEARANCE, &mut budget)
+    let Search::Found(f) = route::find(space, None, &from, &goal, clearance_of(r), &mut budget)
     else {
         return Repair::Failed;
     };
@@ -470,7 +454,7 @@ fn advance(space: &Space, start: &PathState, r: &mut Route) {
     while (r.next as usize) < pts.len() - 1 {
         let k = r.next as usize;
         let reached = attitude_angle(&start.r, &pts[k]) < SWITCH_DIST;
-        if reached || space.leg(&start.r, &pts[k + 1], ROUTE_CLEARANCE, &mut work) {
+        if reached || space.leg(&start.r, &pts[k + 1], clearance_of(r), &mut work) {
             r.next += 1;
         } else {
             break;
@@ -537,11 +521,11 @@ struct PlanCx<'a> {
 }
 
 impl PlanCx<'_> {
-    /// Plan a route into `r` ([`crate::route::find`]): around every AVOID cone, or through timed cones
-    /// within their remaining time ([`PlanCx::timed_fits`]), taken when the first search fails or is
-    /// longer by [`TIMED_SHORTCUT`]; the timed cones a route may pass are tried in the order of
-    /// [`PlanCx::pass_choices`], with one budget between them. Failing all, the proof that no route
-    /// exists, or "unknown". `stalls` widens the clearance.
+    /// Plan a route into `r` ([`crate::route::find`]): around every AVOID cone, and around the hard
+    /// cones alone, taking the latter when the former fails or is longer by [`TIMED_SHORTCUT`] and the
+    /// time it spends in each timed cone fits [`PASS_SHARE`] of what is left of that cone's limit
+    /// ([`PlanCx::timed_fits`]); failing both, the proof that no route exists, or "unknown". `stalls`
+    /// widens the clearance.
     fn plan(&self, r: &mut Route, stalls: u32, why: &str, note: &mut String) {
         let c = ROUTE_CLEARANCE * (1 + 2 * stalls) as f64;
         let mut budget = Budget::new(PLAN_BUDGET);
@@ -551,48 +535,42 @@ impl PlanCx<'_> {
             cones: self.fp,
             last_mode: r.last_mode,
             chatter: r.chatter,
-            timed_refused: r.timed_refused,
             ..Route::default()
         };
         note.clear();
         let (s, g) = (&self.start.r, &self.goal.r);
         let first = route::find(self.all, Some(self.hard), s, g, c, &mut budget);
         let mut outcome = first.clone();
-        if !matches!(first, Search::NoRoute(_)) {
-            let found_first = matches!(first, Search::Found(_));
-            let mut pool = Budget::new(PLAN_BUDGET);
-            for mask in self.pass_choices(r.timed_refused, found_first) {
-                let mut b = Budget::new(pool.limit - pool.used);
-                let search = route::find(
-                    &around_all_but(self.ctx, self.start, mask),
-                    None,
-                    s,
-                    g,
-                    c,
-                    &mut b,
-                );
-                pool.used += b.used;
-                let Search::Found(f) = search else {
-                    continue;
+        let timed = timed_mask(self.ctx);
+        if !matches!(first, Search::NoRoute(_)) && timed != 0 {
+            let mut b2 = Budget::new(PLAN_BUDGET);
+            if let Search::Found(f) = route::find(self.hard, None, s, g, c, &mut b2) {
+                let better = match &first {
+                    Search::Found(f1) => f.length * TIMED_SHORTCUT < f1.length,
+                    _ => true,
                 };
-                if let Search::Found(f1) = &first {
-                    if f.length * TIMED_SHORTCUT >= f1.length {
-                        continue;
+                if better {
+                    match self.timed_fits(&with_ends(s, &f.waypoints, g), timed, PASS_SHARE) {
+                        Ok(()) => {
+                            r.timed_passable = timed;
+                            outcome = Search::Found(f);
+                        }
+                        Err(e) => *note = e,
                     }
-                }
-                match self.timed_fits(&with_ends(s, &f.waypoints, g), mask, PASS_SHARE) {
-                    Ok(()) => {
-                        r.timed_passable = mask;
-                        outcome = Search::Found(f);
-                        break;
-                    }
-                    Err(e) => *note = e,
-                }
-                if pool.used >= pool.limit {
-                    break;
                 }
             }
-            budget.used += pool.used;
+            budget.used += b2.used;
+        }
+        if matches!(outcome, Search::Exhausted) {
+            // a passage narrower than twice the clearance is invisible to the lattice: look for it
+            // with a narrower one
+            let mut b3 = Budget::new(PLAN_BUDGET);
+            let narrow = route::find(self.all, None, s, g, c * NARROW_FACTOR, &mut b3);
+            budget.used += b3.used;
+            if matches!(narrow, Search::Found(_)) {
+                r.narrow = 1;
+                outcome = narrow;
+            }
         }
         if let Search::Found(f) = outcome {
             r.work = budget.used.min(u32::MAX as u64) as u32;
@@ -614,6 +592,8 @@ impl PlanCx<'_> {
                 },
                 if r.timed_passable != 0 {
                     ", through timed cones within their time"
+                } else if r.narrow != 0 {
+                    ", with the narrow clearance"
                 } else {
                     ""
                 },
@@ -665,22 +645,6 @@ impl PlanCx<'_> {
         self.names.get(idx).map_or("?", |n| n.as_str())
     }
 
-    /// The timed cones a route may pass, in the order they are tried: every timed cone not refused
-    /// (only this when the route around every cone was found: a shortcut never passes a refused
-    /// cone), those CMT is inside (a way out of the cone it is in, keeping the others out), then every
-    /// timed cone. Each once, none empty.
-    fn pass_choices(&self, refused: u32, found_first: bool) -> HVec<u32, 3> {
-        let timed = timed_mask(self.ctx);
-        let mut out: HVec<u32, 3> = HVec::new();
-        let choices = [timed & !refused, inside_mask(self.ctx, self.start), timed];
-        for m in choices.into_iter().take(if found_first { 1 } else { 3 }) {
-            if m != 0 && !out.contains(&m) {
-                let _ = out.push(m);
-            }
-        }
-        out
-    }
-
     /// Does a route through the points `pts` spend in each timed cone of `passable` no more than `share`
     /// of what is left of its limit, less the acceptance share and `timed_margin_s`? The time inside is
     /// the length of the route inside the cone (sampled every 5 mrad) covered from rest at the smallest
@@ -720,15 +684,6 @@ impl PlanCx<'_> {
             }
         }
         Ok(())
-    }
-
-    /// The names of the cones of a mask (bits by table slot), for the event.
-    fn names_of(&self, mask: u32) -> String {
-        let names: Vec<&str> = (0..MAX_CONSTRAINTS)
-            .filter(|i| mask & bit(*i) != 0)
-            .map(|i| self.name(i))
-            .collect();
-        names.join(", ")
     }
 
     /// The names of the hard cones on body vector `b`, for the event.
@@ -839,6 +794,8 @@ mod tests {
     use ipc_types::CmtParams;
 
     const K_TIME: f64 = 600.0;
+    const GAP_WIDE_DEG: f64 = 90.0;
+    const GAP_NARROW_DEG: f64 = 72.0;
 
     fn about_z(th: f64) -> Rot {
         cmt_math::exp_rot(&(Vec3::z() * th))
@@ -894,24 +851,6 @@ mod tests {
         [Name::new("K").unwrap()]
     }
 
-    /// The route a fresh plan makes from `s` (avoidance engaging), and the one the next cycle makes
-    /// from the same state after a result in `mode`.
-    fn plan_then_follow(s: &PathState, mode: Mode) -> (Follow, Follow) {
-        let ctx = timed_ctx();
-        let first = update(
-            &ctx,
-            s,
-            &goal_beyond_k(),
-            &Route::default(),
-            CYCLE,
-            &names(),
-        );
-        let mut prev = first.route;
-        finish(&mut prev, mode);
-        let next = update(&ctx, s, &goal_beyond_k(), &prev, 2 * CYCLE, &names());
-        (first, next)
-    }
-
     /// Least clearance of K along a route from `s`, sampled every milliradian.
     fn least_k_clearance(r: &Route, s: &PathState) -> f64 {
         let ctx = timed_ctx();
@@ -928,38 +867,6 @@ mod tests {
             }
         }
         least
-    }
-
-    #[test]
-    fn an_escape_from_a_timed_cone_the_route_passes_refuses_it_and_plans_round_it() {
-        let s = inside_k(0.0);
-        let (first, next) = plan_then_follow(&s, Mode::Escape);
-        // the plan passes K (its time allows, and round it is much longer) ...
-        assert_eq!(first.route.timed_passable, 1, "{}", first.note);
-        assert!(least_k_clearance(&first.route, &s) < -0.3);
-        // ... but avoidance escaped from K: the pass failed, K is refused and kept out
-        assert_eq!(next.route.timed_refused, 1, "{}", next.note);
-        assert_eq!(next.route.timed_passable, 0, "{}", next.note);
-        assert!(
-            next.note.contains("escaped from timed cone K"),
-            "{}",
-            next.note
-        );
-        assert_eq!(
-            next.route.status,
-            RouteStatus::Planned.code(),
-            "{}",
-            next.note
-        );
-        // the route goes no deeper into K than CMT already is, less the leg tolerance
-        let start_in = s.r;
-        let depth = timed_ctx().active[0].geo.theta(&start_in, 0.0) - 0.4;
-        assert!(least_k_clearance(&next.route, &s) >= depth - route::LEG_EPS - 1e-9);
-        // after any other mode the pass stands
-        let (_, next) = plan_then_follow(&s, Mode::Clear);
-        assert_eq!(next.route.timed_passable, 1, "{}", next.note);
-        assert_eq!(next.route.timed_refused, 0);
-        assert_eq!(next.route.event, RouteEvent::None.code(), "{}", next.note);
     }
 
     #[test]
@@ -993,6 +900,10 @@ mod tests {
             "{}",
             next.note
         );
+        // the first route went through K; the new one leaves it the short way and goes round
+        assert!(least_k_clearance(&first.route, &fresh) < -0.3);
+        let depth = timed_ctx().active[0].geo.theta(&spent.r, 0.0) - 0.4;
+        assert!(least_k_clearance(&next.route, &spent) >= depth - route::LEG_EPS - 1e-9);
         // a plan takes a pass only within PASS_SHARE of the time left: with the time the pass
         // needs between that share and all of it, a fresh plan keeps K out, a route already
         // passing it goes on
@@ -1044,6 +955,96 @@ mod tests {
             &names(),
         );
         assert_eq!(planned.route.timed_passable, 0, "{}", planned.note);
+    }
+
+    /// Six hard 9.2° cones about inertial x, 17.2° from it: neighbours overlap, but for a gap of
+    /// `gap_deg` of arc between the last and the first. Body vector x; the goal points it at x. The
+    /// widest gap the route clearance misses is about 72° (scanned in 4° steps: 72° only with the
+    /// narrow clearance, 64–68° with neither, 60° proved closed).
+    fn ring_with_gap(gap_deg: f64) -> Scene {
+        let d = std::f64::consts::PI / 180.0;
+        let (radius, half) = (0.3, 0.16);
+        let step = (360.0 - gap_deg) / 5.0;
+        let mut active = HVec::new();
+        for k in 0..6 {
+            let turn = cmt_math::exp_rot(&(Vec3::x() * (k as f64 * step * d)));
+            let c = turn * (cmt_math::exp_rot(&(Vec3::z() * radius)) * Vec3::x());
+            let _ = active.push(Active {
+                idx: k,
+                geo: Geo {
+                    c,
+                    // turning very slowly about the ring's axis: the legs are re-checked every
+                    // cycle, as for any moving cone
+                    nu: Vec3::x() * 1e-9,
+                    b: Vec3::x(),
+                    half_angle: half,
+                },
+                timed: false,
+                max_time: 0.0,
+                decay: 0.0,
+                acm_imminent: false,
+                orientation: 0,
+            });
+        }
+        Scene::new(
+            active,
+            Ellipsoid::new([0.75 * d, 0.75 * d, 1.0 * d]),
+            Ellipsoid::new([0.02 * d, 0.02 * d, 0.04 * d]),
+            CmtParams::default(),
+        )
+    }
+
+    #[test]
+    fn a_passage_too_narrow_for_the_route_clearance_is_found_with_the_narrow_one() {
+        let names: Vec<Name> = (0..6)
+            .map(|k| Name::new(&format!("R{k}")).unwrap())
+            .collect();
+        let goal = Goal {
+            r: Rot::identity(),
+            w: Vec3::zeros(),
+            compliant: true,
+            iterations: 0,
+            beyond: 0.0,
+        };
+        // body x from 40° away, on the side of the gap
+        let start = PathState {
+            r: cmt_math::exp_rot(&(Vec3::new(0.0, 0.3, -1.0).normalize() * 0.7)),
+            w: Vec3::zeros(),
+            tau: 0.0,
+            tacc: [0.0; MAX_CONSTRAINTS],
+        };
+        let plan = |gap: f64| {
+            let ctx = ring_with_gap(gap);
+            update(&ctx, &start, &goal, &Route::default(), CYCLE, &names)
+        };
+        let wide = plan(GAP_WIDE_DEG);
+        assert_eq!(
+            wide.route.status,
+            RouteStatus::Planned.code(),
+            "{}",
+            wide.note
+        );
+        assert_eq!(wide.route.narrow, 0, "{}", wide.note);
+        let narrow = plan(GAP_NARROW_DEG);
+        assert_eq!(
+            narrow.route.status,
+            RouteStatus::Planned.code(),
+            "{}",
+            narrow.note
+        );
+        assert_eq!(narrow.route.narrow, 1, "{}", narrow.note);
+        // its legs keep every cone at least the narrow clearance away (the leg check's threshold)
+        let ctx = ring_with_gap(GAP_NARROW_DEG);
+        let space = around_all_but(&ctx, &start, 0);
+        let mut pts = vec![start.r];
+        pts.extend(points(&narrow.route).iter().copied());
+        let mut work = 0;
+        for w in pts.windows(2) {
+            assert!(space.leg(&w[0], &w[1], ROUTE_CLEARANCE * NARROW_FACTOR, &mut work));
+        }
+        // and the next cycle follows it rather than re-planning
+        let next = update(&ctx, &start, &goal, &narrow.route, 2 * CYCLE, &names);
+        assert_eq!(next.route.event, RouteEvent::None.code(), "{}", next.note);
     }
 
     #[test]
