@@ -521,11 +521,8 @@ struct PlanCx<'a> {
 }
 
 impl PlanCx<'_> {
-    /// Plan a route into `r` ([`crate::route::find`]): around every AVOID cone, and around the hard
-    /// cones alone, taking the latter when the former fails or is longer by [`TIMED_SHORTCUT`] and the
-    /// time it spends in each timed cone fits [`PASS_SHARE`] of what is left of that cone's limit
-    /// ([`PlanCx::timed_fits`]); failing both, the proof that no route exists, or "unknown". `stalls`
-    /// widens the clearance.
+    /// Plan a route into `r` ([`PlanCx::search`]) and say what came of it in `note`: the route, the
+    /// proof that none exists, or "unknown". `stalls` widens the clearance.
     fn plan(&self, r: &mut Route, stalls: u32, why: &str, note: &mut String) {
         let c = ROUTE_CLEARANCE * (1 + 2 * stalls) as f64;
         let mut budget = Budget::new(PLAN_BUDGET);
@@ -538,8 +535,28 @@ impl PlanCx<'_> {
             ..Route::default()
         };
         note.clear();
+        let (first, outcome) = self.search(r, c, &mut budget, note);
+        match outcome {
+            Search::Found(f) => self.record_route(r, &f, why, &budget, note),
+            _ => self.record_none(r, &first, why, &mut budget, note),
+        }
+    }
+
+    /// The searches of a plan ([`crate::route::find`]): around every AVOID cone; around the hard cones
+    /// alone, taken when the former fails or is longer by [`TIMED_SHORTCUT`] and the time it spends
+    /// in each timed cone fits [`PASS_SHARE`] of what is left of that cone's limit
+    /// ([`PlanCx::timed_fits`], its verdict in `note` when it does not); failing both at the finest
+    /// spacing, around every cone with [`NARROW_FACTOR`] of the clearance. Returns the first search's
+    /// outcome and the plan's; sets the route's timed mask and narrow flag.
+    fn search(
+        &self,
+        r: &mut Route,
+        c: f64,
+        budget: &mut Budget,
+        note: &mut String,
+    ) -> (Search, Search) {
         let (s, g) = (&self.start.r, &self.goal.r);
-        let first = route::find(self.all, Some(self.hard), s, g, c, &mut budget);
+        let first = route::find(self.all, Some(self.hard), s, g, c, budget);
         let mut outcome = first.clone();
         let timed = timed_mask(self.ctx);
         if !matches!(first, Search::NoRoute(_)) && timed != 0 {
@@ -572,39 +589,62 @@ impl PlanCx<'_> {
                 outcome = narrow;
             }
         }
-        if let Search::Found(f) = outcome {
-            r.work = budget.used.min(u32::MAX as u64) as u32;
-            r.status = RouteStatus::Planned.code();
-            r.event = RouteEvent::Planned.code();
-            r.n_waypoints = f.waypoints.len() as u32;
-            for (w, q) in r.waypoints.iter_mut().zip(&f.waypoints) {
-                *w = quat(q);
-            }
-            r.level = f.level.map_or(0, |l| l as u32 + 1);
-            *note = format!(
-                "route planned ({why}): {} waypoint(s), {:.3} rad{}{}, {} work units",
-                f.waypoints.len(),
-                f.length,
-                if f.partial {
-                    " to the last one kept"
-                } else {
-                    ""
-                },
-                if r.timed_passable != 0 {
-                    ", through timed cones within their time"
-                } else if r.narrow != 0 {
-                    ", with the narrow clearance"
-                } else {
-                    ""
-                },
-                r.work
-            );
-            return;
+        (first, outcome)
+    }
+
+    /// A route found: into `r`, and its event's text.
+    fn record_route(
+        &self,
+        r: &mut Route,
+        f: &route::Found,
+        why: &str,
+        budget: &Budget,
+        note: &mut String,
+    ) {
+        r.work = budget.used.min(u32::MAX as u64) as u32;
+        r.status = RouteStatus::Planned.code();
+        r.event = RouteEvent::Planned.code();
+        r.n_waypoints = f.waypoints.len() as u32;
+        for (w, q) in r.waypoints.iter_mut().zip(&f.waypoints) {
+            *w = quat(q);
         }
+        r.level = f.level.map_or(0, |l| l as u32 + 1);
+        let kept = if f.partial {
+            " to the last one kept"
+        } else {
+            ""
+        };
+        let how = if r.timed_passable != 0 {
+            ", through timed cones within their time"
+        } else if r.narrow != 0 {
+            ", with the narrow clearance"
+        } else {
+            ""
+        };
+        *note = format!(
+            "route planned ({why}): {} waypoint(s), {:.3} rad{kept}{how}, {} work units",
+            f.waypoints.len(),
+            f.length,
+            r.work
+        );
+    }
+
+    /// No route found: the proof that none exists (tried here when the first search ran out of
+    /// budget before it had the proof), or the route is unknown; into `r`, and the event's text
+    /// (`note` may hold why a route through timed cones was not taken).
+    fn record_none(
+        &self,
+        r: &mut Route,
+        first: &Search,
+        why: &str,
+        budget: &mut Budget,
+        note: &mut String,
+    ) {
+        let (s, g) = (&self.start.r, &self.goal.r);
         // the proof was tried after the first exhausted level; a search that ran out of budget first
         // has not had it
         let proof = match first {
-            Search::NoRoute(b) => Some(b),
+            Search::NoRoute(b) => Some(*b),
             Search::Exhausted => None,
             _ => {
                 let mut work = 0;
