@@ -912,26 +912,15 @@ mod tests {
     #[test]
     fn a_pass_that_no_longer_fits_the_time_left_is_planned_afresh() {
         let ctx = timed_ctx();
+        let follow = |s: &PathState, prev: &Route, epoch: u64| {
+            update(&ctx, s, &goal_beyond_k(), prev, epoch, &names())
+        };
         let fresh = inside_k(0.0);
-        let first = update(
-            &ctx,
-            &fresh,
-            &goal_beyond_k(),
-            &Route::default(),
-            CYCLE,
-            &names(),
-        );
+        let first = follow(&fresh, &Route::default(), CYCLE);
         assert_eq!(first.route.timed_passable, 1, "{}", first.note);
         // the same state with K's time nearly spent: what is left of the pass does not fit
         let spent = inside_k(K_TIME - 5.0);
-        let next = update(
-            &ctx,
-            &spent,
-            &goal_beyond_k(),
-            &first.route,
-            2 * CYCLE,
-            &names(),
-        );
+        let next = follow(&spent, &first.route, 2 * CYCLE);
         assert!(next.note.contains("no longer fits"), "{}", next.note);
         assert_eq!(next.route.timed_passable, 0, "{}", next.note);
         assert_eq!(
@@ -976,24 +965,10 @@ mod tests {
             K_TIME - lo
         };
         let between = inside_k(K_TIME - need / (0.5 * (1.0 + PASS_SHARE)));
-        let kept = update(
-            &ctx,
-            &between,
-            &goal_beyond_k(),
-            &first.route,
-            2 * CYCLE,
-            &names(),
-        );
+        let kept = follow(&between, &first.route, 2 * CYCLE);
         assert_eq!(kept.route.timed_passable, 1, "{}", kept.note);
         assert_eq!(kept.route.event, RouteEvent::None.code(), "{}", kept.note);
-        let planned = update(
-            &ctx,
-            &between,
-            &goal_beyond_k(),
-            &Route::default(),
-            CYCLE,
-            &names(),
-        );
+        let planned = follow(&between, &Route::default(), CYCLE);
         assert_eq!(planned.route.timed_passable, 0, "{}", planned.note);
     }
 
