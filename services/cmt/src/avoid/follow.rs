@@ -828,10 +828,9 @@ mod tests {
     // CMT starts inside K at θ = 0.2, the goal is at θ = 1.2: straight through K is 1.0 rad, round
     // it more than 1.3 times that, so a plan passes K when its time allows.
 
-    use crate::avoid::Active;
+    use crate::avoid::tests::{ctx_of, geo};
     use crate::geom::Geo;
-    use cmt_math::{Ellipsoid, Vec3};
-    use ipc_types::CmtParams;
+    use cmt_math::Vec3;
 
     const K_TIME: f64 = 600.0;
     const GAP_WIDE_DEG: f64 = 90.0;
@@ -842,28 +841,19 @@ mod tests {
     }
 
     fn timed_ctx() -> Scene {
-        let d = std::f64::consts::PI / 180.0;
-        let mut active = HVec::new();
-        let _ = active.push(Active {
-            idx: 0,
-            geo: Geo {
-                c: Vec3::new(0.5f64.cos(), 0.5f64.sin(), 0.0),
-                nu: Vec3::zeros(),
-                b: Vec3::x(),
-                half_angle: 0.4,
-            },
-            timed: true,
-            max_time: K_TIME,
-            decay: 1.0,
-            acm_imminent: false,
-            orientation: 0,
-        });
-        Scene::new(
-            active,
-            Ellipsoid::new([0.75 * d, 0.75 * d, 1.0 * d]),
-            Ellipsoid::new([0.02 * d, 0.02 * d, 0.04 * d]),
-            CmtParams::default(),
-        )
+        let c = Vec3::new(0.5f64.cos(), 0.5f64.sin(), 0.0);
+        ctx_of(&[(geo(c, Vec3::x(), 0.4), K_TIME)])
+    }
+
+    /// A goal at rest at attitude `r`.
+    fn goal_at(r: Rot) -> Goal {
+        Goal {
+            r,
+            w: Vec3::zeros(),
+            compliant: true,
+            iterations: 0,
+            beyond: 0.0,
+        }
     }
 
     fn inside_k(tacc: f64) -> PathState {
@@ -878,13 +868,7 @@ mod tests {
     }
 
     fn goal_beyond_k() -> Goal {
-        Goal {
-            r: about_z(1.2),
-            w: Vec3::zeros(),
-            compliant: true,
-            iterations: 0,
-            beyond: 0.0,
-        }
+        goal_at(about_z(1.2))
     }
 
     fn names() -> [Name; 1] {
@@ -980,33 +964,21 @@ mod tests {
         let d = std::f64::consts::PI / 180.0;
         let (radius, half) = (0.3, 0.16);
         let step = (360.0 - gap_deg) / 5.0;
-        let mut active = HVec::new();
-        for k in 0..6 {
-            let turn = cmt_math::exp_rot(&(Vec3::x() * (k as f64 * step * d)));
-            let c = turn * (cmt_math::exp_rot(&(Vec3::z() * radius)) * Vec3::x());
-            let _ = active.push(Active {
-                idx: k,
-                geo: Geo {
-                    c,
-                    // turning very slowly about the ring's axis: the legs are re-checked every
-                    // cycle, as for any moving cone
-                    nu: Vec3::x() * 1e-9,
-                    b: Vec3::x(),
-                    half_angle: half,
-                },
-                timed: false,
-                max_time: 0.0,
-                decay: 0.0,
-                acm_imminent: false,
-                orientation: 0,
-            });
-        }
-        Scene::new(
-            active,
-            Ellipsoid::new([0.75 * d, 0.75 * d, 1.0 * d]),
-            Ellipsoid::new([0.02 * d, 0.02 * d, 0.04 * d]),
-            CmtParams::default(),
-        )
+        let cones: Vec<(Geo, f64)> = (0..6)
+            .map(|k| {
+                let turn = cmt_math::exp_rot(&(Vec3::x() * (k as f64 * step * d)));
+                let mut g = geo(
+                    turn * (cmt_math::exp_rot(&(Vec3::z() * radius)) * Vec3::x()),
+                    Vec3::x(),
+                    half,
+                );
+                // turning very slowly about the ring's axis: the legs are re-checked every
+                // cycle, as for any moving cone
+                g.nu = Vec3::x() * 1e-9;
+                (g, 0.0)
+            })
+            .collect();
+        ctx_of(&cones)
     }
 
     #[test]
@@ -1014,13 +986,7 @@ mod tests {
         let names: Vec<Name> = (0..6)
             .map(|k| Name::new(&format!("R{k}")).unwrap())
             .collect();
-        let goal = Goal {
-            r: Rot::identity(),
-            w: Vec3::zeros(),
-            compliant: true,
-            iterations: 0,
-            beyond: 0.0,
-        };
+        let goal = goal_at(Rot::identity());
         // body x from 40° away, on the side of the gap
         let start = PathState {
             r: cmt_math::exp_rot(&(Vec3::new(0.0, 0.3, -1.0).normalize() * 0.7)),

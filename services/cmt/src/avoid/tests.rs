@@ -339,7 +339,7 @@ fn final_approach_stable_below_g_1_unstable_above() {
 
 const MARGIN: f64 = 2e-3;
 
-fn geo(c: Vec3, b: Vec3, half: f64) -> Geo {
+pub(super) fn geo(c: Vec3, b: Vec3, half: f64) -> Geo {
     Geo {
         c: c.normalize(),
         nu: Vec3::zeros(),
@@ -514,7 +514,7 @@ fn rcs() -> (Ellipsoid, Ellipsoid) {
     )
 }
 
-fn ctx_of(cones: &[(Geo, f64)]) -> Scene {
+pub(super) fn ctx_of(cones: &[(Geo, f64)]) -> Scene {
     let (rate, accel) = rcs();
     let mut active = HVec::new();
     for (i, (g, t)) in cones.iter().enumerate() {
